@@ -1,0 +1,1 @@
+"""Modular multi-objective deep RL with decision values, and the Cleaner benchmark."""

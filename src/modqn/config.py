@@ -1,0 +1,292 @@
+"""Configuration: frozen dataclasses with one-line field docs (the CLI's --help), and presets."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from modqn.env.constants import NUM_OBJECTIVES
+
+# The paper's ten evaluation priority sets (p_ca, p_fc, p_rg); the first is the baseline.
+PAPER_PRIORITY_SETS: tuple[tuple[float, float, float], ...] = (
+    (1.0, 1.0, 1.0),
+    (1.0, 0.0, 0.0),
+    (0.0, 1.0, 0.0),
+    (0.0, 0.0, 1.0),
+    (0.5, 0.3, 0.2),
+    (0.5, 0.2, 0.3),
+    (0.2, 0.5, 0.3),
+    (0.3, 0.5, 0.2),
+    (0.2, 0.3, 0.5),
+    (0.3, 0.2, 0.5),
+)
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field."""
+
+
+def _require(ok: bool, field_name: str, message: str) -> None:
+    if not ok:
+        raise ConfigError(f"{field_name}: {message}")
+
+
+def check_priorities(priorities, field_name: str = "priorities") -> tuple[float, ...]:
+    """Validate one priority vector: one finite, non-negative weight per objective."""
+    try:
+        values = tuple(float(p) for p in priorities)
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"{field_name}: expected numbers, got {priorities!r}") from error
+    _require(
+        len(values) == NUM_OBJECTIVES,
+        field_name,
+        f"expected {NUM_OBJECTIVES} weights (ca, fc, rg), got {len(values)}: {values}",
+    )
+    _require(all(math.isfinite(p) for p in values), field_name, f"must be finite, got {values}")
+    _require(all(p >= 0 for p in values), field_name, f"must be non-negative, got {values}")
+    return values
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Rules of the Cleaner environment that a run may change."""
+
+    max_steps: int = 2000
+    """Episode truncation length."""
+    min_chargers: int = 1
+    """Fewest chargers per layout."""
+    max_chargers: int = 2
+    """Most chargers per layout (the reference's 2; the paper's text says 3)."""
+
+    def __post_init__(self) -> None:
+        _require(self.max_steps > 0, "env.max_steps", f"must be positive, got {self.max_steps}")
+        _require(
+            1 <= self.min_chargers <= self.max_chargers <= 3,
+            "env.min_chargers/max_chargers",
+            f"need 1 <= min <= max <= 3, got {self.min_chargers}..{self.max_chargers}",
+        )
+
+    def to_params(self):
+        """The environment's EnvParams for these rules."""
+        from modqn.env.types import EnvParams
+
+        return EnvParams(
+            max_steps=self.max_steps,
+            min_chargers=self.min_chargers,
+            max_chargers=self.max_chargers,
+        )
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The per-objective dueling networks (section "MODQN-DV implementation")."""
+
+    padding: Literal["SAME", "VALID"] = "SAME"
+    """Convolution padding: SAME as the reference (3,136 features), VALID is 4.6x cheaper."""
+    hidden: int = 128
+    """Units of the hidden layer of each dueling stream."""
+    trunk: Literal["separate", "shared"] = "separate"
+    """'separate': one convolutional stack per objective (the paper); 'shared': one for all."""
+    layout: Literal["auto", "unrolled", "stacked"] = "auto"
+    """How the per-objective networks are computed: a Python loop, or vmapped stacked params."""
+
+    def __post_init__(self) -> None:
+        _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
+        _require(self.hidden > 0, "network.hidden", f"must be positive, got {self.hidden}")
+        _require(self.trunk in ("separate", "shared"), "network.trunk", f"got {self.trunk!r}")
+        _require(
+            self.layout in ("auto", "unrolled", "stacked"), "network.layout", f"got {self.layout!r}"
+        )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Learning hyperparameters (the paper's table, plus the reference's unstated choices)."""
+
+    total_steps: int = 1_000_000
+    """Environment steps per seed."""
+    num_envs: int = 1
+    """Parallel environments per seed (the paper: 1)."""
+    replay_size: int = 10_000
+    """Replay memory capacity, in transitions."""
+    batch_size: int = 32
+    """Minibatch size of each gradient update."""
+    learning_rate: float = 1e-4
+    """Adam step size (the reference's 1e-4; the paper's table says 1e-3)."""
+    adam_eps: float = 1e-8
+    """Adam epsilon."""
+    discount: float = 0.99
+    """Discount gamma of every objective and of the decision values."""
+    target_update_period: int = 1_000
+    """Environment steps between hard target-network updates."""
+    train_period: int = 4
+    """Environment steps between gradient updates."""
+    learning_starts: int = 10_000
+    """Environment steps of warm-up before the first gradient update."""
+    epsilon_start: float = 1.0
+    """Exploration probability at step 0."""
+    epsilon_end: float = 0.1
+    """Exploration probability after the decay."""
+    epsilon_decay_steps: int = 100_000
+    """Environment steps of the linear epsilon decay."""
+    exploration: Literal["per_objective", "epsilon_greedy"] = "per_objective"
+    """'per_objective': each Q-vector replaced by U[-1,1] with prob. epsilon (the reference)."""
+    huber: bool = True
+    """Huber (the reference) instead of squared TD errors."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip (0 disables)."""
+    reward_coupling: float = 0.1
+    """Each objective learns from r_i + coupling * sum_j r_j (the reference's 0.1)."""
+    decision_values: bool = True
+    """True: MODQN-DV. False: MODQN, every d_i = 1 when acting (the heads still learn)."""
+    priorities: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Priorities p_i used while training (the paper: all 1)."""
+    mu_scale: float = 0.01
+    """Scale of the tie-breaking random vector mu in q_sigma."""
+    chunk_steps: int = 10_000
+    """Environment steps per jitted chunk (progress, metrics and checkpoints in between)."""
+    keep_checkpoints: int = 3
+    """Periodic checkpoints kept besides the best."""
+    best_window: int = 100
+    """Model selection: best mean total reward over this many recent episodes."""
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "num_envs", "replay_size", "batch_size", "chunk_steps"):
+            value = getattr(self, name)
+            _require(value > 0, f"train.{name}", f"must be positive, got {value}")
+        for name in ("target_update_period", "train_period", "keep_checkpoints", "best_window"):
+            value = getattr(self, name)
+            _require(value > 0, f"train.{name}", f"must be positive, got {value}")
+        _require(
+            self.learning_rate > 0 and math.isfinite(self.learning_rate),
+            "train.learning_rate",
+            f"must be positive, got {self.learning_rate}",
+        )
+        _require(
+            self.batch_size <= self.replay_size,
+            "train.batch_size",
+            f"{self.batch_size} is larger than train.replay_size {self.replay_size}",
+        )
+        for name in ("epsilon_start", "epsilon_end"):
+            value = getattr(self, name)
+            _require(0.0 <= value <= 1.0, f"train.{name}", f"must be in [0, 1], got {value}")
+        _require(0.0 <= self.discount <= 1.0, "train.discount", f"must be in [0, 1], got {self.discount}")
+        _require(self.learning_starts >= 0, "train.learning_starts", "must be non-negative")
+        _require(self.epsilon_decay_steps > 0, "train.epsilon_decay_steps", "must be positive")
+        _require(self.max_grad_norm >= 0, "train.max_grad_norm", "must be non-negative")
+        _require(self.mu_scale >= 0, "train.mu_scale", "must be non-negative")
+        _require(
+            self.exploration in ("per_objective", "epsilon_greedy"),
+            "train.exploration",
+            f"got {self.exploration!r}",
+        )
+        _require(
+            self.train_period % self.num_envs == 0 or self.num_envs % self.train_period == 0,
+            "train.num_envs",
+            f"{self.num_envs} must divide or be a multiple of train.train_period {self.train_period}",
+        )
+        object.__setattr__(self, "priorities", check_priorities(self.priorities, "train.priorities"))
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation protocol (section "Experiments")."""
+
+    episodes: int = 100
+    """Episodes per model and priority set."""
+    seed: int = 12345
+    """Evaluation key: episode i draws its layout from this key and i, for every run and set."""
+    max_steps: int = 2000
+    """Step limit of an evaluation episode."""
+
+    def __post_init__(self) -> None:
+        _require(self.episodes > 0, "eval.episodes", f"must be positive, got {self.episodes}")
+        _require(self.max_steps > 0, "eval.max_steps", f"must be positive, got {self.max_steps}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """One training run: environment, networks, learning and evaluation settings."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    preset: str = "custom"
+    """Name of the preset this config started from."""
+
+    @staticmethod
+    def paper() -> Config:
+        """The paper's table plus the reference's choices: 1M steps, SAME padding, lr 1e-4."""
+        return Config(preset="paper")
+
+    @staticmethod
+    def quick() -> Config:
+        """Learns visibly on a 2-core CPU in about 15 minutes per seed (VALID padding)."""
+        return Config(
+            network=NetworkConfig(padding="VALID"),
+            train=TrainConfig(
+                total_steps=100_000,
+                learning_rate=2.5e-4,
+                learning_starts=5_000,
+                epsilon_decay_steps=40_000,
+                target_update_period=1_000,
+                chunk_steps=5_000,
+            ),
+            eval=EvalConfig(episodes=20, max_steps=1000),
+            preset="quick",
+        )
+
+    @staticmethod
+    def smoke() -> Config:
+        """Seconds, for CI: tiny everything, end to end."""
+        return Config(
+            env=EnvConfig(max_steps=100),
+            network=NetworkConfig(padding="VALID", hidden=16),
+            train=TrainConfig(
+                total_steps=400,
+                replay_size=200,
+                batch_size=8,
+                learning_starts=100,
+                target_update_period=50,
+                epsilon_decay_steps=200,
+                chunk_steps=100,
+                best_window=2,
+            ),
+            eval=EvalConfig(episodes=2, max_steps=50),
+            preset="smoke",
+        )
+
+    @staticmethod
+    def preset_named(name: str) -> Config:
+        presets = {"paper": Config.paper, "quick": Config.quick, "smoke": Config.smoke}
+        if name not in presets:
+            raise ConfigError(f"preset: unknown {name!r}, choose one of {sorted(presets)}")
+        return presets[name]()
+
+    def replace(self, **sections) -> Config:
+        return dataclasses.replace(self, **sections)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    @staticmethod
+    def from_dict(data: dict) -> Config:
+        try:
+            train = dict(data["train"])
+            train["priorities"] = tuple(train["priorities"])
+            return Config(
+                env=EnvConfig(**data["env"]),
+                network=NetworkConfig(**data["network"]),
+                train=TrainConfig(**train),
+                eval=EvalConfig(**data["eval"]),
+                preset=data.get("preset", "custom"),
+            )
+        except (KeyError, TypeError) as error:
+            raise ConfigError(f"config: malformed config data ({error})") from error

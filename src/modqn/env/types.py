@@ -1,0 +1,80 @@
+"""State and parameter pytrees of the Cleaner environment."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class EnvParams:
+    """Tunable rules of Cleaner; defaults follow ../specs/cleaner.md (reference where the paper differs)."""
+
+    max_steps: int = 2000
+    """Episode truncation length."""
+    speed: float = 0.1
+    """Forward motion per step (2.0 units/s over a 1/20 s physics step)."""
+    turn: float = 0.25
+    """Heading change of actions 0 (clockwise) and 2 (counter-clockwise), in radians."""
+    friction: float = 0.2
+    """Coulomb friction coefficient when sliding along a wall or obstacle."""
+    energy_start: float = 1.0
+    """Energy at the start of an episode (also the maximum)."""
+    energy_step: float = 0.001
+    """Energy spent every step."""
+    charge_rate: float = 0.1
+    """Fraction of the missing energy (1 - E) recovered per step on a charger."""
+    low_energy: float = 0.1
+    """The recharging reward is -1 on every step with energy at or below this."""
+    min_obstacles: int = 1
+    max_obstacles: int = 5
+    """Obstacle count drawn uniformly from [min_obstacles, max_obstacles] (at most MAX_OBSTACLES)."""
+    min_chargers: int = 1
+    max_chargers: int = 2
+    """Charger count range: the reference's 1..2 (paper text: 1..3; at most MAX_CHARGERS)."""
+    obstacle_centre_max: int = 6
+    """Obstacle and charger centres are integers in [-obstacle_centre_max, obstacle_centre_max]."""
+    obstacle_half_min: int = 1
+    obstacle_half_max: int = 4
+    charger_half_min: int = 1
+    charger_half_max: int = 2
+    free_point_half: float = 7.0
+    """Free points (start, dirt) are drawn from [-free_point_half, free_point_half]^2."""
+
+
+@struct.dataclass
+class EnvState:
+    """Everything that changes in an episode. Rectangles are (cx, cy, hx, hy) rows.
+
+    `solids` holds the 4 border walls first, then MAX_OBSTACLES obstacle slots; `solid_mask`
+    and `charger_mask` say which slots are present in this layout.
+    """
+
+    solids: jax.Array  # [NUM_SOLIDS, 4] float32
+    solid_mask: jax.Array  # [NUM_SOLIDS] bool
+    chargers: jax.Array  # [MAX_CHARGERS, 4] float32
+    charger_mask: jax.Array  # [MAX_CHARGERS] bool
+    dirt: jax.Array  # [NUM_DIRT, 2] float32
+    agent_pos: jax.Array  # [2] float32
+    agent_angle: jax.Array  # [] float32, radians, wrapped to (-pi, pi]
+    energy: jax.Array  # [] float32 in [0, 1]
+    time: jax.Array  # [] int32, steps taken in this episode
+
+    @property
+    def obstacles(self) -> jax.Array:
+        """The obstacle slots of `solids` (without the border walls)."""
+        return self.solids[4:]
+
+
+def border_walls() -> jax.Array:
+    """The four 1-unit-thick walls just outside the floor, as (cx, cy, hx, hy) rows."""
+    from modqn.env.constants import FLOOR_HALF, WALL_THICKNESS
+
+    c = FLOOR_HALF + WALL_THICKNESS / 2
+    h = WALL_THICKNESS / 2
+    span = FLOOR_HALF + WALL_THICKNESS
+    return jnp.array(
+        [[-c, 0.0, h, FLOOR_HALF], [c, 0.0, h, FLOOR_HALF], [0.0, c, span, h], [0.0, -c, span, h]],
+        dtype=jnp.float32,
+    )
