@@ -92,6 +92,8 @@ class NetworkConfig:
     """'separate': one convolutional stack per objective (the paper); 'shared': one for all."""
     layout: Literal["auto", "unrolled", "stacked"] = "auto"
     """How the per-objective networks are computed: a Python loop, or vmapped stacked params."""
+    conv: Literal["auto", "flax", "im2col"] = "auto"
+    """Convolution kernel: flax.linen.Conv, or im2col (strided slices) plus one matmul."""
 
     def __post_init__(self) -> None:
         _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
@@ -100,6 +102,7 @@ class NetworkConfig:
         _require(
             self.layout in ("auto", "unrolled", "stacked"), "network.layout", f"got {self.layout!r}"
         )
+        _require(self.conv in ("auto", "flax", "im2col"), "network.conv", f"got {self.conv!r}")
 
 
 @dataclass(frozen=True)
@@ -173,7 +176,9 @@ class TrainConfig:
         for name in ("epsilon_start", "epsilon_end"):
             value = getattr(self, name)
             _require(0.0 <= value <= 1.0, f"train.{name}", f"must be in [0, 1], got {value}")
-        _require(0.0 <= self.discount <= 1.0, "train.discount", f"must be in [0, 1], got {self.discount}")
+        _require(
+            0.0 <= self.discount <= 1.0, "train.discount", f"must be in [0, 1], got {self.discount}"
+        )
         _require(self.learning_starts >= 0, "train.learning_starts", "must be non-negative")
         _require(self.epsilon_decay_steps > 0, "train.epsilon_decay_steps", "must be positive")
         _require(self.max_grad_norm >= 0, "train.max_grad_norm", "must be non-negative")
@@ -188,7 +193,19 @@ class TrainConfig:
             "train.num_envs",
             f"{self.num_envs} must divide or be a multiple of train.train_period {self.train_period}",
         )
-        object.__setattr__(self, "priorities", check_priorities(self.priorities, "train.priorities"))
+        _require(
+            self.chunk_steps % self.num_envs == 0,
+            "train.chunk_steps",
+            f"{self.chunk_steps} must be a multiple of train.num_envs {self.num_envs}",
+        )
+        _require(
+            self.total_steps % self.chunk_steps == 0,
+            "train.total_steps",
+            f"{self.total_steps} must be a multiple of train.chunk_steps {self.chunk_steps}",
+        )
+        object.__setattr__(
+            self, "priorities", check_priorities(self.priorities, "train.priorities")
+        )
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,220 @@
+"""Run folders and Orbax checkpoints: atomic periodic saves, the best model, resuming, loading.
+
+A run folder holds:
+  run.json            what the folder is (format marker, seeds, variant, progress)
+  config.json         the full Config
+  checkpoints/<step>  periodic checkpoints (training state, params, host metadata); the last few
+  best/<step>         per-seed best params by mean recent total reward (the reference's selection)
+  metrics.csv         one row per finished training episode
+  training_curve.png  smoothed total reward over episodes
+
+Orbax writes each checkpoint into a temporary folder and renames it when complete, so an
+interrupted save never touches the previous checkpoint; a checkpoint that fails to restore is
+reported by path and the previous one is used instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import orbax.checkpoint as ocp
+
+from modqn.config import Config, ConfigError
+
+RUN_FORMAT = "modqn-run"
+RUN_VERSION = 1
+
+
+class RunError(ValueError):
+    """A run folder is missing, foreign, incomplete or damaged; the message names the path."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """A trained run loaded for evaluation: params carry a leading seed axis [S, ...]."""
+
+    path: Path
+    config: Config
+    seeds: tuple[int, ...]
+    params: Any
+    which: str
+
+    @property
+    def variant(self) -> str:
+        return "dv" if self.config.train.decision_values else "nodv"
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON through a temporary file and an atomic rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def read_run_info(path: Path) -> dict:
+    """run.json of a run folder, or a RunError saying why the folder is not a run."""
+    path = Path(path)
+    if not path.exists():
+        raise RunError(f"{path}: no such run folder")
+    if not path.is_dir():
+        raise RunError(f"{path}: not a folder")
+    info_path = path / "run.json"
+    if not info_path.exists():
+        raise RunError(f"{path}: not a modqn run folder (no run.json)")
+    try:
+        info = json.loads(info_path.read_text())
+    except json.JSONDecodeError as error:
+        raise RunError(f"{info_path}: unreadable ({error})") from error
+    if info.get("format") != RUN_FORMAT:
+        raise RunError(f"{info_path}: not a modqn run (format {info.get('format')!r})")
+    return info
+
+
+def read_config(path: Path) -> Config:
+    config_path = Path(path) / "config.json"
+    try:
+        return Config.from_dict(json.loads(config_path.read_text()))
+    except (OSError, json.JSONDecodeError, ConfigError) as error:
+        raise RunError(f"{config_path}: cannot read the run's config ({error})") from error
+
+
+def _manager(directory: Path, keep: int, read_only: bool = False) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=keep,
+        create=not read_only,
+        enable_async_checkpointing=False,
+        cleanup_tmp_directories=not read_only,
+        read_only=read_only,
+    )
+    return ocp.CheckpointManager(directory.absolute(), options=options)
+
+
+def _abstract(tree):
+    return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
+
+
+class CheckpointStore:
+    """Periodic and best checkpoints of one run folder."""
+
+    def __init__(self, run_dir: Path, keep: int = 3, read_only: bool = False):
+        self.run_dir = Path(run_dir)
+        self.periodic = _manager(self.run_dir / "checkpoints", keep, read_only)
+        self.best = _manager(self.run_dir / "best", 1, read_only)
+
+    def save(self, step: int, state, params, best_params, meta: dict) -> None:
+        """Save the training state and the best params at `step` (both atomic)."""
+        self.best.save(
+            step,
+            args=ocp.args.Composite(
+                params=ocp.args.StandardSave(best_params), meta=ocp.args.JsonSave(meta)
+            ),
+            force=True,
+        )
+        self.periodic.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state),
+                params=ocp.args.StandardSave(params),
+                meta=ocp.args.JsonSave(meta),
+            ),
+            force=True,
+        )
+
+    def steps(self) -> list[int]:
+        return sorted(self.periodic.all_steps())
+
+    def restore_latest(self, state_like, params_like) -> tuple[int, Any, Any, dict] | None:
+        """(step, state, best_params, meta) of the newest checkpoint that restores.
+
+        A damaged checkpoint is reported (with its path) and the one before it is tried.
+        Returns None when there is no checkpoint.
+        """
+        for step in reversed(self.steps()):
+            try:
+                restored = self.periodic.restore(
+                    step,
+                    args=ocp.args.Composite(
+                        state=ocp.args.StandardRestore(_abstract(state_like)),
+                        meta=ocp.args.JsonRestore(),
+                    ),
+                )
+                best = self._restore_best(step, params_like)
+            except Exception as error:  # noqa: BLE001 - any failure means this step is unusable
+                warnings.warn(
+                    f"checkpoint {self.run_dir / 'checkpoints' / str(step)} is damaged "
+                    f"({type(error).__name__}: {error}); falling back to the previous one",
+                    stacklevel=2,
+                )
+                continue
+            return step, restored.state, best, dict(restored.meta)
+        return None
+
+    def _restore_best(self, step: int, params_like):
+        best_steps = [s for s in self.best.all_steps() if s <= step]
+        if not best_steps:
+            raise RunError(f"{self.run_dir / 'best'}: no best-params checkpoint up to step {step}")
+        restored = self.best.restore(
+            max(best_steps),
+            args=ocp.args.Composite(params=ocp.args.StandardRestore(_abstract(params_like))),
+        )
+        return restored.params
+
+    def restore_params(self, which: Literal["best", "last"], params_like):
+        """The best or the newest params, falling back past damaged checkpoints."""
+        manager = self.best if which == "best" else self.periodic
+        folder = self.run_dir / ("best" if which == "best" else "checkpoints")
+        steps = sorted(manager.all_steps())
+        if not steps:
+            raise RunError(f"{folder}: no checkpoint yet (has the run saved anything?)")
+        for step in reversed(steps):
+            try:
+                restored = manager.restore(
+                    step,
+                    args=ocp.args.Composite(
+                        params=ocp.args.StandardRestore(_abstract(params_like))
+                    ),
+                )
+            except Exception as error:  # noqa: BLE001
+                warnings.warn(
+                    f"checkpoint {folder / str(step)} is damaged ({type(error).__name__}: "
+                    f"{error}); falling back to the previous one",
+                    stacklevel=2,
+                )
+                continue
+            return step, restored.params
+        raise RunError(f"{folder}: every checkpoint is damaged")
+
+    def close(self) -> None:
+        self.periodic.close()
+        self.best.close()
+
+
+def abstract_params(config: Config, num_seeds: int):
+    """Shape-and-dtype tree of a run's params with a leading seed axis, without computing them."""
+    from modqn.networks import make_network
+
+    network = make_network(config.network)
+    keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
+    return jax.eval_shape(jax.vmap(network.init), keys)
+
+
+def load_run(run_dir: Path | str, which: Literal["best", "last"] = "best") -> Run:
+    """Load a trained run's config and params (leading seed axis) for evaluation or play."""
+    if which not in ("best", "last"):
+        raise RunError(f"which: expected 'best' or 'last', got {which!r}")
+    run_dir = Path(run_dir)
+    info = read_run_info(run_dir)
+    config = read_config(run_dir)
+    seeds = tuple(int(s) for s in info["seeds"])
+    store = CheckpointStore(run_dir, read_only=True)
+    try:
+        _, params = store.restore_params(which, abstract_params(config, len(seeds)))
+    finally:
+        store.close()
+    return Run(path=run_dir, config=config, seeds=seeds, params=params, which=which)

@@ -1,0 +1,262 @@
+"""The `modqn` command line: train, evaluate, reproduce, render, play, bench."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from modqn.config import Config, ConfigError, check_priorities
+
+COMMANDS = {
+    "train": "train MODQN-DV or MODQN and write a run folder",
+    "evaluate": "greedy play of trained runs under priority sets; prints the table",
+    "reproduce": "the paper's experiment: train both variants, evaluate, write tables and plots",
+    "render": "write an episode video with the map, the agent's view and live decision values",
+    "play": "a live window where you change the priorities while the agent runs",
+    "bench": "speed benchmarks: `modqn bench env` or `modqn bench train`",
+}
+
+
+def parse_priorities(text: str | None) -> tuple[float, ...] | None:
+    """'0.5,0.3,0.2' (or space-separated) -> a validated priority vector."""
+    if text is None:
+        return None
+    parts = [p for p in text.replace(",", " ").split() if p]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError as error:
+        raise ConfigError(f"--priorities: not a list of numbers: {text!r}") from error
+    return check_priorities(values, "--priorities")
+
+
+@dataclass
+class TrainArgs:
+    """Train MODQN-DV (`--variant dv`) or MODQN (`--variant nodv`); any config field can be set."""
+
+    config: Annotated[Config, tyro.conf.arg(name="")]
+    preset: Literal["paper", "quick", "smoke"] = "quick"
+    """Starting point for every setting (applied before the flags below)."""
+    variant: Literal["dv", "nodv"] = "dv"
+    """dv: decision values on (MODQN-DV); nodv: every d_i = 1 (MODQN)."""
+    seeds: int = 1
+    """Number of seeds trained together in one vmapped program."""
+    seed: int = 0
+    """First seed; seeds are seed, seed+1, ..."""
+    out: Path | None = None
+    """Run folder (default runs/<preset>-<variant>)."""
+    resume: Path | None = None
+    """Continue the run in this folder from its last complete checkpoint."""
+    force: bool = False
+    """Replace an existing run folder."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass
+class EvaluateArgs:
+    """Greedy play of trained runs under priorities, on a shared fixed sequence of layouts."""
+
+    runs: tyro.conf.Positional[tuple[Path, ...]]
+    """Run folders (one or many, either variant)."""
+    priorities: str | None = None
+    """One priority vector, e.g. 0.5,0.3,0.2 (a zero switches that module off)."""
+    priority_sets: Literal["paper"] | None = "paper"
+    """The paper's ten priority sets (used unless --priorities is given)."""
+    episodes: int | None = None
+    """Episodes per model and priority set (default: the run's eval.episodes)."""
+    which: Literal["best", "last"] = "best"
+    """Evaluate the best (model selection) or the last checkpoint."""
+    json: bool = False
+    """Print one JSON object instead of tables."""
+
+
+@dataclass
+class ReproduceArgs:
+    """Train both variants over seeds, evaluate under the paper's ten priority sets, report."""
+
+    preset: Literal["paper", "quick", "smoke"] = "quick"
+    """quick: a 2-core CPU run; paper: the full protocol."""
+    seeds: int = 6
+    """Seeds per variant."""
+    out: Path | None = None
+    """Output folder (default runs/reproduce-<preset>); an interrupted call resumes."""
+    episodes: int | None = None
+    """Evaluation episodes per model and priority set (default: the preset's)."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+@dataclass
+class RenderArgs:
+    """Write an episode video: full map, the agent's view, decision values as live bars."""
+
+    run: tyro.conf.Positional[Path]
+    """Run folder."""
+    priorities: str = "1,1,1"
+    """Priority vector, e.g. 0.5,0.3,0.2."""
+    out: Path = Path("episode.mp4")
+    """Output file, .mp4 or .gif."""
+    seed_index: int = 0
+    """Which of the run's seeds plays."""
+    episode: int = 0
+    """Index into the shared evaluation layout sequence."""
+    max_steps: int = 1000
+    """Most steps to record."""
+
+
+@dataclass
+class PlayArgs:
+    """A live window: change priorities with the keyboard while the agent runs."""
+
+    run: tyro.conf.Positional[Path]
+    """Run folder."""
+    priorities: str = "1,1,1"
+    """Starting priorities."""
+
+
+@dataclass
+class BenchArgs:
+    """Speed benchmarks (figures are measured on this machine, now)."""
+
+    what: tyro.conf.Positional[Literal["env", "train"]]
+    """env: environment steps per second; train: update, acting and whole-loop speed."""
+    json: bool = False
+    """Print one JSON object."""
+    padding: Literal["SAME", "VALID"] = "VALID"
+    """Network padding for `bench train`."""
+
+
+def _train(argv: list[str]) -> None:
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default="quick")
+    known, _ = pre.parse_known_args(argv)
+    base = Config.preset_named(known.preset)
+    args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(config=base, preset=known.preset))
+    config = args.config.replace(
+        preset=args.preset,
+        train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
+    )
+    from modqn.runner import train_run
+
+    out = args.resume or args.out or Path("runs") / f"{args.preset}-{args.variant}"
+    path = train_run(
+        config,
+        out,
+        seeds=args.seeds,
+        seed=args.seed,
+        resume=args.resume is not None,
+        force=args.force,
+        progress=args.progress,
+    )
+    print(f"run written to {path}")
+
+
+def _evaluate(argv: list[str]) -> None:
+    args = tyro.cli(EvaluateArgs, args=argv)
+    from modqn.evaluation import evaluate_runs
+
+    priorities = parse_priorities(args.priorities)
+    result = evaluate_runs(
+        list(args.runs),
+        priorities=priorities,
+        priority_sets=None if priorities else args.priority_sets,
+        episodes=args.episodes,
+        json=args.json,
+        which=args.which,
+    )
+    if args.json:
+        print(json.dumps(result, indent=2))
+
+
+def _reproduce(argv: list[str]) -> None:
+    args = tyro.cli(ReproduceArgs, args=argv)
+    from modqn.reproduce import reproduce
+
+    out = args.out or Path("runs") / f"reproduce-{args.preset}"
+    reproduce(
+        args.preset, seeds=args.seeds, out=out, episodes=args.episodes, progress=args.progress
+    )
+
+
+def _render(argv: list[str]) -> None:
+    args = tyro.cli(RenderArgs, args=argv)
+    from modqn.checkpoint import load_run
+    from modqn.video import render_episode
+
+    path = render_episode(
+        load_run(args.run),
+        parse_priorities(args.priorities),
+        args.out,
+        seed_index=args.seed_index,
+        episode=args.episode,
+        max_steps=args.max_steps,
+    )
+    print(f"video written to {path}")
+
+
+def _play(argv: list[str]) -> None:
+    args = tyro.cli(PlayArgs, args=argv)
+    from modqn.checkpoint import load_run
+    from modqn.play import play
+
+    play(load_run(args.run), priorities=parse_priorities(args.priorities))
+
+
+def _bench(argv: list[str]) -> None:
+    args = tyro.cli(BenchArgs, args=argv)
+    if args.what == "env":
+        from modqn.bench.env_bench import run_env_bench
+
+        result = run_env_bench(json=args.json)
+    else:
+        from modqn.bench.train_bench import run_train_bench
+
+        result = run_train_bench(padding=args.padding, json=args.json)
+    if args.json:
+        print(json.dumps(result))
+
+
+HANDLERS = {
+    "train": _train,
+    "evaluate": _evaluate,
+    "reproduce": _reproduce,
+    "render": _render,
+    "play": _play,
+    "bench": _bench,
+}
+
+
+def _usage() -> str:
+    lines = ["usage: modqn COMMAND [options]   (modqn COMMAND --help for its options)", ""]
+    lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    if command not in HANDLERS:
+        print(f"modqn: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    from modqn.checkpoint import RunError
+
+    try:
+        HANDLERS[command](rest)
+    except (ConfigError, RunError) as error:
+        print(f"modqn {command}: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,247 @@
+"""Host side of training: run folders, chunked jitted training, progress, metrics, checkpoints."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modqn import checkpoint as ckpt
+from modqn.config import Config, ConfigError
+from modqn.env.constants import OBJECTIVE_SHORT
+from modqn.train import StepMetrics, make_train, seed_keys
+
+METRIC_COLUMNS = (
+    ["seed", "episode", "env_step"]
+    + [f"ret_{o}" for o in OBJECTIVE_SHORT]
+    + ["total", "length"]
+    + [f"d_{o}" for o in OBJECTIVE_SHORT]
+)
+
+
+def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bool, force: bool):
+    """Check the run folder before any work; returns whether an existing run is resumed.
+
+    A folder that exists is never overwritten unless `force`; `resume` requires a run whose
+    config matches in everything but the total number of steps.
+    """
+    out = Path(out)
+    if seeds <= 0:
+        raise ConfigError(f"seeds: must be positive, got {seeds}")
+    if resume and force:
+        raise ConfigError("--resume and --force: choose one")
+    if out.exists() and any(out.iterdir()):
+        if resume:
+            info = ckpt.read_run_info(out)
+            old = ckpt.read_config(out)
+            if old.replace(train=config.train) != config or _differs_beyond_length(old, config):
+                raise ConfigError(
+                    f"--resume {out}: the run was made with a different config; "
+                    "resume with the same settings (only train.total_steps may grow)"
+                )
+            if len(info["seeds"]) != seeds or info.get("seed", 0) != seed:
+                raise ConfigError(
+                    f"--resume {out}: the run has seeds {info['seeds']} (base {info.get('seed')}), "
+                    f"not {seeds} seeds from base {seed}"
+                )
+            return True
+        if not force:
+            raise ConfigError(
+                f"out: {out} already exists and is not empty; pass --resume to continue it "
+                "or --force to replace it"
+            )
+        if not (out / "run.json").exists():
+            raise ConfigError(
+                f"--force {out}: the folder is not a modqn run; refusing to delete it"
+            )
+        ckpt.read_run_info(out)
+        shutil.rmtree(out)
+    elif resume:
+        raise ConfigError(f"--resume {out}: no run there to resume")
+    return False
+
+
+def _differs_beyond_length(old: Config, new: Config) -> bool:
+    import dataclasses
+
+    return dataclasses.replace(old.train, total_steps=new.train.total_steps) != new.train
+
+
+def episode_rows(metrics: StepMetrics, t0: int, num_envs: int, seeds: list[int], counts: list[int]):
+    """CSV rows of the episodes finished in one chunk ([S, T, N] metrics from the device)."""
+    done = np.asarray(metrics.done)
+    rets = np.asarray(metrics.episode_return)
+    lengths = np.asarray(metrics.episode_length)
+    dvs = np.asarray(metrics.mean_decision_value)
+    rows = []
+    for s, seed in enumerate(seeds):
+        for t_index, env_index in zip(*np.nonzero(done[s]), strict=True):
+            counts[s] += 1
+            ret = rets[s, t_index, env_index]
+            rows.append(
+                [seed, counts[s], t0 + (t_index + 1) * num_envs]
+                + [round(float(r), 4) for r in ret]
+                + [round(float(ret.sum()), 4), int(lengths[s, t_index, env_index])]
+                + [round(float(d), 4) for d in dvs[s, t_index, env_index]]
+            )
+    return rows
+
+
+def read_metrics(path: Path) -> list[dict]:
+    if not Path(path).exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _truncate_metrics(path: Path, step: int) -> list[dict]:
+    """Drop rows written after the checkpoint being resumed (they will be replayed)."""
+    rows = [r for r in read_metrics(path) if int(r["env_step"]) <= step]
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(METRIC_COLUMNS)
+        writer.writerows([[r[c] for c in METRIC_COLUMNS] for r in rows])
+    return rows
+
+
+def _recent_totals(rows: list[dict], seeds: list[int], window: int) -> list[list[float]]:
+    return [[float(r["total"]) for r in rows if int(r["seed"]) == s][-window:] for s in seeds]
+
+
+def train_run(
+    config: Config,
+    out: Path,
+    seeds: int = 1,
+    seed: int = 0,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Train `seeds` seeds of `config` in one vmapped program, writing the run folder `out`."""
+    out = Path(out)
+    resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
+    out.mkdir(parents=True, exist_ok=True)
+    seed_ids = list(range(seed, seed + seeds))
+    info = {
+        "format": ckpt.RUN_FORMAT,
+        "version": ckpt.RUN_VERSION,
+        "seeds": seed_ids,
+        "seed": seed,
+        "variant": "dv" if config.train.decision_values else "nodv",
+        "status": "running",
+        "steps_done": 0,
+    }
+    ckpt.write_json_atomic(out / "config.json", config.to_dict())
+    trainer = make_train(config)
+    tc = config.train
+    init = jax.jit(jax.vmap(trainer.init))
+    run_chunk = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)), donate_argnums=0)
+    state = init(seed_keys(seed, seeds))
+    best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
+    best_score = [-np.inf] * seeds
+    counts = [0] * seeds
+    step = 0
+    store = ckpt.CheckpointStore(out, keep=tc.keep_checkpoints)
+    metrics_path = out / "metrics.csv"
+    rows: list[dict] = []
+    if resuming:
+        restored = store.restore_latest(state, best_params)
+        if restored is not None:
+            step, state, best_params, meta = restored
+            best_score = [float(x) for x in meta["best_score"]]
+            counts = [int(x) for x in meta["episodes"]]
+            rows = _truncate_metrics(metrics_path, step)
+    if not rows and step == 0:
+        with open(metrics_path, "w", newline="") as f:
+            csv.writer(f).writerow(METRIC_COLUMNS)
+    info["steps_done"] = step
+    ckpt.write_json_atomic(out / "run.json", info)
+
+    bar = _progress(progress, tc.total_steps, step)
+    try:
+        while step < tc.total_steps:
+            started = time.perf_counter()
+            state, metrics = run_chunk(state, jnp.int32(step))
+            new_rows = episode_rows(metrics, step, tc.num_envs, seed_ids, counts)
+            step += tc.chunk_steps
+            with open(metrics_path, "a", newline="") as f:
+                csv.writer(f).writerows(new_rows)
+            rows += [dict(zip(METRIC_COLUMNS, map(str, r), strict=True)) for r in new_rows]
+            recent = _recent_totals(rows, seed_ids, tc.best_window)
+            improved = np.array(
+                [len(r) >= tc.best_window and np.mean(r) > b for r, b in zip(recent, best_score)]
+            )
+            best_score = [
+                float(np.mean(r)) if i else b for r, b, i in zip(recent, best_score, improved)
+            ]
+            never_scored = np.array([b == -np.inf for b in best_score])
+            take = improved | never_scored  # until a seed has a full window, keep its latest
+            best_params = jax.tree.map(
+                lambda new, old: jnp.where(take.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
+                state.learner.params,
+                best_params,
+            )
+            meta = {"step": step, "best_score": best_score, "episodes": counts}
+            store.save(step, state, state.learner.params, best_params, meta)
+            info["steps_done"] = step
+            ckpt.write_json_atomic(out / "run.json", info)
+            bar.advance(tc.chunk_steps, tc.chunk_steps / (time.perf_counter() - started), rows)
+    finally:
+        bar.close()
+        store.close()
+    info["status"] = "complete"
+    ckpt.write_json_atomic(out / "run.json", info)
+    _plot_curve(out, metrics_path)
+    return out
+
+
+def _plot_curve(out: Path, metrics_path: Path) -> None:
+    from modqn.plots import plot_training_curves
+
+    plot_training_curves({out.name or "run": [metrics_path]}, out / "training_curve.png")
+
+
+class _progress:
+    """A rich progress bar with steps/s and recent per-objective returns (or nothing)."""
+
+    def __init__(self, enabled: bool, total: int, done: int):
+        self.enabled = enabled
+        if not enabled:
+            return
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        self.progress = Progress(
+            TextColumn("[bold]train"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[info]}"),
+        )
+        self.progress.start()
+        self.task = self.progress.add_task("train", total=total, completed=done, info="compiling")
+
+    def advance(self, steps: int, steps_per_s: float, rows: list[dict]) -> None:
+        if not self.enabled:
+            return
+        recent = rows[-20:]
+        parts = [f"{steps_per_s:,.0f} steps/s"]
+        if recent:
+            for o in OBJECTIVE_SHORT:
+                parts.append(f"{o} {np.mean([float(r[f'ret_{o}']) for r in recent]):.1f}")
+            parts.append(f"episodes {len(rows)}")
+        self.progress.update(self.task, advance=steps, info="  ".join(parts))
+
+    def close(self) -> None:
+        if self.enabled:
+            self.progress.stop()

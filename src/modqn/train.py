@@ -1,0 +1,212 @@
+"""The MODQN(-DV) training loop: `make_train(config) -> train(key)`, jitted and vmappable over seeds.
+
+The loop is the paper's algorithm (section "Learning"): act with the scalarised, decision-value
+and priority-weighted Q-vector, store the transition with every objective's reward, and every
+`train_period` steps update all objective networks from one shared minibatch; hard-copy the
+target networks every `target_update_period` steps.
+
+Schedules are driven by the global environment step `t`, which is passed in from outside the
+per-seed computation (never carried per seed), so that vmapping over seeds keeps `lax.cond`
+a real branch instead of computing both sides.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from modqn import replay as replay_lib
+from modqn.config import Config
+from modqn.env import Cleaner, EnvState
+from modqn.learner import LearnerState, make_learner, update_target
+from modqn.networks import make_network
+from modqn.scalarization import select_action
+
+
+@struct.dataclass
+class TrainState:
+    """Everything one seed carries through training."""
+
+    learner: LearnerState
+    replay: replay_lib.ReplayBuffer
+    env_state: EnvState  # [N] environments
+    obs: jax.Array  # [N, 50, 50, 1] uint8
+    key: jax.Array
+    episode_return: jax.Array  # [N, O] running per-objective return
+    episode_length: jax.Array  # [N]
+    episode_d_sum: jax.Array  # [N, O] running sum of scaled decision values
+
+
+class StepMetrics(NamedTuple):
+    """Per-iteration output; rows with `done` describe a finished episode."""
+
+    done: jax.Array  # [N] bool
+    episode_return: jax.Array  # [N, O]
+    episode_length: jax.Array  # [N]
+    mean_decision_value: jax.Array  # [N, O]
+
+
+def linear_epsilon(config: Config, t: jax.Array) -> jax.Array:
+    """Linear exploration schedule from epsilon_start to epsilon_end over epsilon_decay_steps."""
+    c = config.train
+    fraction = jnp.clip(t / c.epsilon_decay_steps, 0.0, 1.0)
+    return c.epsilon_start + fraction * (c.epsilon_end - c.epsilon_start)
+
+
+class Trainer(NamedTuple):
+    """The jittable pieces of a training run (all per seed; vmap them over seeds)."""
+
+    init: Callable[[jax.Array], TrainState]
+    run_chunk: Callable[[TrainState, jax.Array], tuple[TrainState, StepMetrics]]
+    train: Callable[[jax.Array], tuple[TrainState, StepMetrics]]
+    iterations_per_chunk: int
+    num_chunks: int
+
+
+def make_train(config: Config) -> Trainer:
+    """Build `init`, `run_chunk(state, t0)` and `train(key)` for one seed.
+
+    `run_chunk` advances `config.train.chunk_steps` environment steps starting at global step
+    `t0` (pass `t0` unbatched when vmapping over seeds). `train(key)` runs every chunk.
+    """
+    tc = config.train
+    env = Cleaner()
+    env_params = config.env.to_params()
+    network = make_network(config.network)
+    learner = make_learner(config, network)
+    n = tc.num_envs
+    updates_per_iteration = max(1, n // tc.train_period)
+    use_dv = jnp.asarray(tc.decision_values)
+    priorities = jnp.asarray(tc.priorities, jnp.float32)
+    if tc.chunk_steps % n:
+        raise ValueError(f"train.chunk_steps {tc.chunk_steps} must be a multiple of num_envs {n}")
+    iterations_per_chunk = tc.chunk_steps // n
+    num_chunks = -(-tc.total_steps // tc.chunk_steps)
+
+    def init(key: jax.Array) -> TrainState:
+        key, net_key, env_key = jax.random.split(key, 3)
+        params = network.init(net_key)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(env_key, n), env_params
+        )
+        return TrainState(
+            learner=learner.init(params),
+            replay=replay_lib.init(tc.replay_size, obs.shape[1:], network.num_objectives),
+            env_state=env_state,
+            obs=obs,
+            key=key,
+            episode_return=jnp.zeros((n, network.num_objectives), jnp.float32),
+            episode_length=jnp.zeros((n,), jnp.int32),
+            episode_d_sum=jnp.zeros((n, network.num_objectives), jnp.float32),
+        )
+
+    def act(state: TrainState, key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Scalarised action of every environment (section "Decision Value", q_sigma)."""
+        out = network.apply(state.learner.params, state.obs)  # q [O, N, A], d [O, N]
+        keys = jax.random.split(key, n)
+        actions = jax.vmap(select_action, in_axes=(0, 1, 1, None, None, None, None, None))(
+            keys,
+            out.q,
+            out.scaled_decision_value,
+            priorities,
+            linear_epsilon(config, t),
+            use_dv,
+            tc.mu_scale,
+            tc.exploration,
+        )
+        return actions, out.scaled_decision_value.T  # [N], [N, O]
+
+    def env_step(state: TrainState, key: jax.Array, actions: jax.Array, d: jax.Array):
+        """Step every environment, store the transitions, reset finished episodes."""
+        step_key, reset_key = jax.random.split(key)
+        next_obs, env_state, reward, terminated, truncated, _ = jax.vmap(
+            env.step, in_axes=(0, 0, 0, None)
+        )(jax.random.split(step_key, n), state.env_state, actions, env_params)
+        replay = replay_lib.add(
+            state.replay,
+            replay_lib.Transition(
+                obs_tm1=state.obs,
+                a_tm1=actions,
+                r_t=reward,
+                terminated_t=terminated,
+                obs_t=next_obs,
+            ),
+        )
+        done = terminated | truncated
+        episode_return = state.episode_return + reward
+        episode_length = state.episode_length + 1
+        episode_d_sum = state.episode_d_sum + d
+        metrics = StepMetrics(
+            done=done,
+            episode_return=episode_return,
+            episode_length=episode_length,
+            mean_decision_value=episode_d_sum / episode_length[:, None],
+        )
+        reset_obs, reset_state = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(reset_key, n), env_params
+        )
+        keep = ~done
+        env_state = jax.tree.map(
+            lambda old, new: jnp.where(keep.reshape((n,) + (1,) * (old.ndim - 1)), old, new),
+            env_state,
+            reset_state,
+        )
+        obs = jnp.where(keep[:, None, None, None], next_obs, reset_obs)
+        state = state.replace(
+            replay=replay,
+            env_state=env_state,
+            obs=obs,
+            episode_return=episode_return * keep[:, None],
+            episode_length=episode_length * keep,
+            episode_d_sum=episode_d_sum * keep[:, None],
+        )
+        return state, metrics
+
+    def learn(state: TrainState, key: jax.Array) -> TrainState:
+        """`updates_per_iteration` gradient steps, each on one shared minibatch."""
+
+        def one_update(i, learner_state):
+            batch = replay_lib.sample(state.replay, jax.random.fold_in(key, i), tc.batch_size)
+            learner_state, _ = learner.update(learner_state, batch)
+            return learner_state
+
+        learner_state = jax.lax.fori_loop(0, updates_per_iteration, one_update, state.learner)
+        return state.replace(learner=learner_state)
+
+    def iteration(state: TrainState, t: jax.Array) -> tuple[TrainState, StepMetrics]:
+        """One step of the algorithm box, for `num_envs` environments at global step t."""
+        key, act_key, step_key, learn_key = jax.random.split(state.key, 4)
+        state = state.replace(key=key)
+        actions, d = act(state, act_key, t)
+        state, metrics = env_step(state, step_key, actions, d)
+        t_next = t + n
+        learn_now = (t_next >= tc.learning_starts) & (
+            t_next // tc.train_period > t // tc.train_period
+        )
+        state = jax.lax.cond(learn_now, learn, lambda s, _: s, state, learn_key)
+        target_now = t_next // tc.target_update_period > t // tc.target_update_period
+        state = jax.lax.cond(
+            target_now, lambda s: s.replace(learner=update_target(s.learner)), lambda s: s, state
+        )
+        return state, metrics
+
+    def run_chunk(state: TrainState, t0: jax.Array) -> tuple[TrainState, StepMetrics]:
+        steps = t0 + n * jnp.arange(iterations_per_chunk, dtype=jnp.int32)
+        return jax.lax.scan(iteration, state, steps)
+
+    def train(key: jax.Array) -> tuple[TrainState, StepMetrics]:
+        starts = tc.chunk_steps * jnp.arange(num_chunks, dtype=jnp.int32)
+        return jax.lax.scan(run_chunk, init(key), starts)
+
+    return Trainer(init, run_chunk, train, iterations_per_chunk, num_chunks)
+
+
+def seed_keys(seed: int, num_seeds: int) -> jax.Array:
+    """One independent key per seed, derived from the run's base seed ([S, 2] uint32)."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(
+        jnp.arange(num_seeds)
+    )
