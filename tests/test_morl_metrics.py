@@ -1,0 +1,66 @@
+"""Hypervolume and expected utility on hand-made sets with known values."""
+
+import numpy as np
+import pytest
+
+from modqn.morl_metrics import (
+    expected_utility,
+    front_expected_utility,
+    hypervolume,
+    morl_summary,
+    pareto_front,
+    reference_point,
+)
+
+
+def test_single_box():
+    assert hypervolume([[2.0, 3.0, 4.0]], [0.0, 0.0, 0.0]) == 24.0
+    assert hypervolume([[-1.0, 5.0, -2.0]], [-3.0, 1.0, -4.0]) == 2 * 4 * 2
+
+
+def test_union_of_two_boxes_by_inclusion_exclusion():
+    a, b = [2.0, 1.0, 1.0], [1.0, 2.0, 1.0]
+    # |A| + |B| - |A and B| = 2 + 2 - 1
+    assert hypervolume([a, b], [0, 0, 0]) == 3.0
+
+
+def test_three_staircase_points():
+    pts = [[3, 1, 1], [1, 3, 1], [1, 1, 3]]
+    # Each box 3; pairwise intersections 1 (the unit cube), triple 1: 9 - 3 + 1.
+    assert hypervolume(pts, [0, 0, 0]) == 7.0
+
+
+def test_dominated_and_clipped_points_add_nothing():
+    base = hypervolume([[2, 2, 2]], [0, 0, 0])
+    assert hypervolume([[2, 2, 2], [1, 1, 1], [2, 2, 0]], [0, 0, 0]) == base
+    assert hypervolume([[5, -1, 5]], [0, 0, 0]) == 0.0
+
+
+def test_random_sets_agree_with_monte_carlo():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 1, size=(6, 3))
+    samples = rng.uniform(0, 1, size=(200_000, 3))
+    covered = np.any(np.all(samples[:, None, :] <= pts[None], axis=-1), axis=1)
+    assert hypervolume(pts, [0, 0, 0]) == pytest.approx(covered.mean(), abs=0.005)
+
+
+def test_reference_point_rule():
+    ref = reference_point([[0, 10, -5]], [[-20, 30, -5]])
+    np.testing.assert_allclose(ref, [-22.0, 8.0, -6.0])
+
+
+def test_expected_utility():
+    returns = [[-10.0, 20.0, -5.0], [-4.0, 0.0, 0.0]]
+    weights = [[1, 1, 1], [1, 0, 0]]
+    assert expected_utility(returns, weights) == pytest.approx((5.0 / 3 + -4.0) / 2)
+    assert front_expected_utility(returns, weights) == pytest.approx((5.0 / 3 + -4.0) / 2)
+    with pytest.raises(ValueError, match="non-negative"):
+        expected_utility(returns, [[1, -1, 1], [1, 0, 0]])
+
+
+def test_pareto_front_and_summary():
+    pts = np.array([[1, 1, 1], [2, 2, 2], [3, 0, 0]], float)
+    np.testing.assert_array_equal(pareto_front(pts), [[2, 2, 2], [3, 0, 0]])
+    out = morl_summary({"a": pts, "b": pts - 1}, [[1, 1, 1]] * 3)
+    assert out["a"]["hypervolume"] > out["b"]["hypervolume"]
+    assert out["a"]["pareto_points"] == 2
