@@ -1,1 +1,26 @@
 """Modular multi-objective deep RL with decision values, and the Cleaner benchmark."""
+
+
+def _register_envs() -> None:
+    """Register cleaner-v0 and cleaner-sum-v0 with Gymnasium (entry points load lazily)."""
+    try:
+        from gymnasium.envs.registration import register, registry
+    except ImportError:  # Gymnasium is a dependency; stay importable without it all the same
+        return
+    specs = (
+        # A vector reward: Gymnasium's passive checker expects a scalar, as in MO-Gymnasium.
+        ("cleaner-v0", "modqn.env.gym_env:CleanerEnv", True),
+        ("cleaner-sum-v0", "modqn.env.gym_env:CleanerScalarEnv", False),
+    )
+    for env_id, entry_point, disable_checker in specs:
+        if env_id in registry:  # a reload of this module: keep the first registration
+            continue
+        register(
+            id=env_id,
+            entry_point=entry_point,
+            max_episode_steps=2000,
+            disable_env_checker=disable_checker,
+        )
+
+
+_register_envs()
