@@ -1,0 +1,56 @@
+"""Configuration validation: bad values fail at construction with the field named."""
+
+import dataclasses
+
+import pytest
+
+from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError, TrainConfig, check_priorities
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"learning_rate": 0.0}, "train.learning_rate"),
+        ({"learning_rate": -1e-3}, "train.learning_rate"),
+        ({"total_steps": 0}, "train.total_steps"),
+        ({"batch_size": 64, "replay_size": 32}, "train.batch_size"),
+        ({"epsilon_start": 1.5}, "train.epsilon_start"),
+        ({"epsilon_end": -0.1}, "train.epsilon_end"),
+        ({"priorities": (1.0, -1.0, 1.0)}, "train.priorities"),
+        ({"priorities": (1.0, 1.0)}, "train.priorities"),
+        ({"total_steps": 15_000, "chunk_steps": 10_000}, "train.total_steps"),
+        ({"num_envs": 3}, "train.num_envs"),
+    ],
+)
+def test_bad_train_values_name_the_field(overrides, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        TrainConfig(**overrides)
+
+
+def test_presets_are_valid_and_differ():
+    paper, quick, smoke = Config.paper(), Config.quick(), Config.smoke()
+    assert paper.train.total_steps == 1_000_000
+    assert paper.train.replay_size == 10_000
+    assert paper.train.target_update_period == 1_000
+    assert paper.train.epsilon_decay_steps == 100_000
+    assert paper.train.batch_size == 32
+    assert paper.network.padding == "SAME"
+    assert quick.train.total_steps < paper.train.total_steps
+    assert smoke.train.total_steps < quick.train.total_steps
+    with pytest.raises(ConfigError, match="preset"):
+        Config.preset_named("huge")
+
+
+def test_config_round_trips_through_dict():
+    config = Config.smoke().replace(
+        train=dataclasses.replace(Config.smoke().train, priorities=(0.5, 0.3, 0.2))
+    )
+    assert Config.from_dict(config.to_dict()) == config
+
+
+def test_check_priorities():
+    assert check_priorities([1, 0, 0.5]) == (1.0, 0.0, 0.5)
+    assert len(PAPER_PRIORITY_SETS) == 10 and PAPER_PRIORITY_SETS[0] == (1.0, 1.0, 1.0)
+    for bad, message in [([1, 1], "expected 3"), ([1, -1, 0], "non-negative"), (["a"], "numbers")]:
+        with pytest.raises(ConfigError, match=message):
+            check_priorities(bad)

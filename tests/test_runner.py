@@ -1,0 +1,107 @@
+"""Run folders: resuming equals not interrupting, checkpoint damage, refusals, model selection."""
+
+import dataclasses
+import shutil
+import warnings
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from modqn.checkpoint import RunError, load_run
+from modqn.config import Config, ConfigError, EnvConfig, NetworkConfig, TrainConfig
+from modqn.runner import read_metrics, select_best, train_run
+
+CONFIG = Config(
+    env=EnvConfig(max_steps=20),
+    network=NetworkConfig(padding="VALID", hidden=8),
+    train=TrainConfig(
+        total_steps=80,
+        replay_size=64,
+        batch_size=4,
+        learning_starts=16,
+        target_update_period=16,
+        epsilon_decay_steps=40,
+        chunk_steps=20,
+        best_window=2,
+    ),
+)
+
+
+def _with_steps(total: int) -> Config:
+    return CONFIG.replace(train=dataclasses.replace(CONFIG.train, total_steps=total))
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory) -> Path:
+    return train_run(CONFIG, tmp_path_factory.mktemp("runs") / "full", seeds=2, progress=False)
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def test_run_folder_contents(full_run):
+    for name in ("run.json", "config.json", "metrics.csv", "training_curve.png"):
+        assert (full_run / name).exists(), name
+    rows = read_metrics(full_run / "metrics.csv")
+    assert rows and {r["seed"] for r in rows} == {"0", "1"}
+    assert all(int(r["length"]) <= 20 for r in rows)
+    run = load_run(full_run, "last")
+    assert run.seeds == (0, 1) and run.variant == "dv"
+    assert all(leaf.shape[0] == 2 for leaf in _leaves(run.params))
+
+
+def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path):
+    part = tmp_path / "part"
+    train_run(_with_steps(40), part, seeds=2, progress=False)
+    train_run(CONFIG, part, seeds=2, resume=True, progress=False)
+    resumed, uninterrupted = load_run(part, "last"), load_run(full_run, "last")
+    for a, b in zip(_leaves(resumed.params), _leaves(uninterrupted.params), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert read_metrics(part / "metrics.csv") == read_metrics(full_run / "metrics.csv")
+
+
+def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path):
+    run = tmp_path / "damaged"
+    shutil.copytree(full_run, run)
+    latest = max(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    for f in (run / "checkpoints" / str(latest) / "state").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"garbage")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    assert any(f"checkpoints/{latest}" in str(w.message) for w in caught)
+    assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
+
+
+def test_existing_folder_is_never_overwritten_without_a_flag(full_run):
+    before = (full_run / "metrics.csv").read_text()
+    with pytest.raises(ConfigError, match="already exists"):
+        train_run(CONFIG, full_run, seeds=2, progress=False)
+    with pytest.raises(ConfigError, match="different config"):
+        other = CONFIG.replace(network=NetworkConfig(padding="SAME", hidden=8))
+        train_run(other, full_run, seeds=2, resume=True, progress=False)
+    assert (full_run / "metrics.csv").read_text() == before
+
+
+def test_force_refuses_a_folder_that_is_not_a_run(tmp_path):
+    (tmp_path / "notes.txt").write_text("keep me")
+    with pytest.raises(ConfigError, match="not a modqn run"):
+        train_run(CONFIG, tmp_path, force=True, progress=False)
+    assert (tmp_path / "notes.txt").exists()
+
+
+def test_load_run_errors_name_the_folder(tmp_path):
+    with pytest.raises(RunError, match="no such run folder"):
+        load_run(tmp_path / "missing")
+    with pytest.raises(RunError, match="not a modqn run folder"):
+        load_run(tmp_path)
+
+
+def test_select_best():
+    take, scores = select_best([[1.0], [3.0, 5.0], [0.0, 0.0]], [-np.inf, 3.0, 1.0], window=2)
+    assert take.tolist() == [True, True, False]
+    assert scores == [-np.inf, 4.0, 1.0]

@@ -1,0 +1,105 @@
+"""The training loop's mechanics: schedules, target updates, seeds, vmapping over seeds."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from modqn.config import Config, EnvConfig, NetworkConfig, TrainConfig
+from modqn.train import linear_epsilon, make_train, seed_keys
+
+CONFIG = Config(
+    env=EnvConfig(max_steps=30),
+    network=NetworkConfig(padding="VALID", hidden=8),
+    train=TrainConfig(
+        total_steps=24,
+        replay_size=32,
+        batch_size=4,
+        learning_starts=8,
+        train_period=4,
+        target_update_period=16,
+        epsilon_decay_steps=16,
+        chunk_steps=8,
+    ),
+)
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    return make_train(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def chunk(trainer):
+    return jax.jit(trainer.run_chunk)
+
+
+def _same(a, b) -> bool:
+    return all(jax.tree.leaves(jax.tree.map(lambda x, y: bool(jnp.array_equal(x, y)), a, b)))
+
+
+def test_epsilon_schedule():
+    assert float(linear_epsilon(CONFIG, jnp.int32(0))) == pytest.approx(1.0)
+    assert float(linear_epsilon(CONFIG, jnp.int32(8))) == pytest.approx(0.55)
+    assert float(linear_epsilon(CONFIG, jnp.int32(16))) == pytest.approx(0.1)
+    assert float(linear_epsilon(CONFIG, jnp.int32(10_000))) == pytest.approx(0.1)
+
+
+def test_target_network_changes_only_at_its_period(trainer, chunk):
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    initial = state.learner.params
+    assert _same(state.learner.target_params, initial)
+    state, _ = chunk(state, jnp.int32(0))  # steps 0..7: one update lands at step 8
+    assert not _same(state.learner.params, initial)
+    assert _same(state.learner.target_params, initial)
+    state, _ = chunk(state, jnp.int32(8))  # the target is copied at step 16
+    assert _same(state.learner.target_params, state.learner.params)
+    copied = state.learner.params
+    state, _ = chunk(state, jnp.int32(16))
+    assert _same(state.learner.target_params, copied)
+    assert not _same(state.learner.params, copied)
+
+
+def test_no_update_before_learning_starts(trainer, chunk):
+    config = CONFIG.replace(train=dataclasses.replace(CONFIG.train, learning_starts=24))
+    late = make_train(config)
+    state = jax.jit(late.init)(jax.random.PRNGKey(0))
+    after, _ = jax.jit(late.run_chunk)(state, jnp.int32(0))
+    assert _same(after.learner.params, state.learner.params)
+    assert int(after.replay.size) == 8
+
+
+def test_same_seed_same_params_different_seeds_differ(trainer):
+    train = jax.jit(jax.vmap(trainer.train))
+    keys = seed_keys(0, 2)
+    final, metrics = train(keys)
+    again, _ = train(keys)
+    assert _same(final.learner.params, again.learner.params)
+    a, b = (jax.tree.map(lambda x, i=i: x[i], final.learner.params) for i in range(2))
+    assert not _same(a, b)
+    assert metrics.done.shape == (2, trainer.num_chunks, trainer.iterations_per_chunk, 1)
+
+
+def test_vmapped_seeds_equal_separate_runs(trainer, chunk):
+    keys = seed_keys(3, 2)
+    vmapped = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
+    states = jax.vmap(trainer.init)(keys)
+    both, _ = vmapped(states, jnp.int32(0))
+    for i in range(2):
+        alone, _ = chunk(trainer.init(keys[i]), jnp.int32(0))
+        for x, y in zip(
+            jax.tree.leaves(alone.learner.params),
+            jax.tree.leaves(jax.tree.map(lambda v, i=i: v[i], both.learner.params)),
+            strict=True,
+        ):
+            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+
+
+def test_replay_keeps_every_objective_reward(trainer, chunk):
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(1))
+    state, metrics = chunk(state, jnp.int32(0))
+    assert state.replay.data.reward.shape == (32, 3)
+    assert int(state.replay.size) == 8
+    assert metrics.episode_return.shape == (8, 1, 3)
