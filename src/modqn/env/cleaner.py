@@ -1,0 +1,89 @@
+"""The Cleaner environment, gymnax-style: layout, dynamics and camera wired together."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
+from modqn.env.dynamics import transition
+from modqn.env.layout import reset_layout, reset_state
+from modqn.env.observation import render_observation
+from modqn.env.types import EnvParams, EnvState
+
+
+class Cleaner:
+    """Cleaner (../specs/cleaner.md; paper section "Cleaner") as a pure, jittable JAX env.
+
+    A disc-shaped robot on a 15 x 15 floor with random obstacles and chargers collects dirt
+    while keeping its battery up. `reset(key, params) -> (obs, state)` and
+    `step(key, state, action, params) -> (obs, state, reward, terminated, truncated, info)`,
+    obs uint8 [50, 50, 1], reward float32 [3] as (ca, fc, rg), terminated and truncated bool
+    scalars. Both jit and vmap. `step` does not reset; `step_auto_reset` does.
+
+    Choices where the spec leaves one: contacts (collision penalty, charging, dirt pickup)
+    are evaluated at the pose after the move, not one step late as in the reference; the
+    charger count defaults to the reference's 1..2 (EnvParams.max_chargers); the heading is
+    wrapped to (-pi, pi].
+    """
+
+    num_actions: int = NUM_ACTIONS
+    num_objectives: int = NUM_OBJECTIVES
+    observation_shape: tuple[int, int, int] = (OBS_SIZE, OBS_SIZE, 1)
+
+    @property
+    def default_params(self) -> EnvParams:
+        """The spec's rules (reference values where the paper text differs)."""
+        return EnvParams()
+
+    def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        """A new random layout and its first observation: (obs [50, 50, 1] uint8, state)."""
+        state = reset_state(key, params)
+        return render_observation(state), state
+
+    def step(
+        self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
+        """One transition, without reset: (obs, state, reward [3], terminated, truncated, info).
+
+        info["collected"] [20] bool: the dirt items collected (and respawned) this step.
+        """
+        next_state, facts = transition(key, state, action, params)
+        info = {"collected": facts.collected}
+        return (
+            render_observation(next_state),
+            next_state,
+            facts.reward,
+            facts.terminated,
+            facts.truncated,
+            info,
+        )
+
+    def step_auto_reset(
+        self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
+        """`step`, then a fresh episode where this one ended (terminated or truncated).
+
+        reward, terminated and truncated are the transition's; when the episode ended, the
+        returned state and obs are those of a new reset, and info carries the pre-reset facts:
+        info["final_state"] (the terminal state), info["done"]. The reset costs no second
+        render: the new layout state is cheap, so it is drawn every step (its free-point
+        fallback loop runs only where the episode actually ended), selected with `jnp.where`,
+        and the observation is rendered once, from the selected state.
+        """
+        key_step, key_reset = jax.random.split(key)
+        next_state, facts = transition(key_step, state, action, params)
+        done = facts.terminated | facts.truncated
+        fresh = reset_layout(key_reset, params, done)
+        selected = jax.tree.map(lambda new, old: jnp.where(done, new, old), fresh, next_state)
+        info = {"collected": facts.collected, "done": done, "final_state": next_state}
+        return (
+            render_observation(selected),
+            selected,
+            facts.reward,
+            facts.terminated,
+            facts.truncated,
+            info,
+        )
