@@ -1,0 +1,132 @@
+"""Host side of evaluation: load run folders, evaluate them, summarise and print the results."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from modqn.config import PAPER_PRIORITY_SETS, ConfigError, check_priorities
+from modqn.env.constants import OBJECTIVE_SHORT
+from modqn.evaluation import EvalResult, evaluate
+
+
+def resolve_priority_sets(priorities=None, priority_sets="paper") -> np.ndarray:
+    """One vector (`priorities`) or a named collection ('paper': the paper's ten sets)."""
+    if priorities is not None:
+        return np.array([check_priorities(priorities, "priorities")])
+    if priority_sets == "paper" or priority_sets is None:
+        return np.array(PAPER_PRIORITY_SETS, dtype=np.float64)
+    if isinstance(priority_sets, str):
+        raise ConfigError(f"priority_sets: unknown {priority_sets!r}, expected 'paper'")
+    return np.array(
+        [check_priorities(p, f"priority_sets[{i}]") for i, p in enumerate(priority_sets)]
+    )
+
+
+def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[EvalResult]:
+    """Evaluate loaded runs, one result (R = 1) each, on the shared layouts of the first run."""
+    if not runs:
+        raise ConfigError("runs: give at least one run folder")
+    first = runs[0].config.eval
+    episodes = episodes or first.episodes
+    results = []
+    for run in runs:
+        if run.config.eval.seed != first.seed or run.config.eval.max_steps != first.max_steps:
+            raise ConfigError(
+                f"{run.path}: its eval seed/max_steps differ from {runs[0].path}: the runs "
+                "would not play the same layouts"
+            )
+        results.append(
+            evaluate(
+                [run.params],
+                run.config.network,
+                priority_sets,
+                episodes,
+                first.seed,
+                first.max_steps,
+                [run.config.train.decision_values],
+                run.config.train.mu_scale,
+                run.config.env.to_params(),
+            )
+        )
+    return results
+
+
+def summarise(model_returns: np.ndarray, priority_sets: np.ndarray) -> list[dict]:
+    """Per priority set: mean per-episode return of each objective and the total, and the
+    spread (std over models) of each; `model_returns` [M, P, E, O] (M = runs x seeds)."""
+    per_model = model_returns.mean(axis=2)  # [M, P, O]
+    totals = per_model.sum(axis=-1, keepdims=True)
+    values = np.concatenate([per_model, totals], axis=-1)  # [M, P, 4]
+    names = [*OBJECTIVE_SHORT, "total"]
+    rows = []
+    for i, p in enumerate(priority_sets):
+        row = {"priorities": [float(x) for x in p]}
+        for j, name in enumerate(names):
+            row[name] = float(values[:, i, j].mean())
+            row[f"{name}_std"] = float(values[:, i, j].std())
+        rows.append(row)
+    return rows
+
+
+def print_summary(title: str, rows: list[dict]) -> None:
+    """The summary as a terminal table (rich)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("p (ca, fc, rg)")
+    for name in [*OBJECTIVE_SHORT, "total"]:
+        table.add_column(name, justify="right")
+    for row in rows:
+        cells = [f"{row[n]:.1f} ± {row[n + '_std']:.1f}" for n in [*OBJECTIVE_SHORT, "total"]]
+        table.add_row(", ".join(f"{x:g}" for x in row["priorities"]), *cells)
+    Console().print(table)
+
+
+def evaluate_runs(
+    run_dirs: Sequence[Path | str],
+    priorities: Sequence[float] | None = None,
+    priority_sets: str | Sequence[Sequence[float]] | None = "paper",
+    episodes: int | None = None,
+    json: bool = False,
+    which: str = "best",
+) -> dict:
+    """Evaluate run folders; prints tables per variant (unless `json`) and returns them all.
+
+    The dict: {"episodes", "eval_seed", "max_steps", "runs": [{path, variant, seeds}],
+    "variants": {variant: [rows]}} with rows as in `summarise` (spread = std over the
+    runs' seeds of that variant).
+    """
+    from modqn.checkpoint import load_run
+
+    if episodes is not None and episodes <= 0:
+        raise ConfigError(f"episodes: must be positive, got {episodes}")
+    sets = resolve_priority_sets(priorities, priority_sets)
+    if not run_dirs:
+        raise ConfigError("runs: give at least one run folder")
+    runs = [load_run(Path(d), which=which) for d in run_dirs]
+    results = evaluate_loaded(runs, sets, episodes)
+    variants: dict[str, list[np.ndarray]] = {}
+    for run, result in zip(runs, results, strict=True):
+        variants.setdefault(run.variant, []).append(result.returns[0])
+    out = {
+        "episodes": int(results[0].returns.shape[3]),
+        "eval_seed": runs[0].config.eval.seed,
+        "max_steps": runs[0].config.eval.max_steps,
+        "which": which,
+        "runs": [{"path": str(r.path), "variant": r.variant, "seeds": list(r.seeds)} for r in runs],
+        "variants": {v: summarise(np.concatenate(rs), sets) for v, rs in variants.items()},
+    }
+    if not json:
+        names = {"dv": "MODQN-DV", "nodv": "MODQN"}
+        for variant, rows in out["variants"].items():
+            models = sum(len(r) for r in variants[variant])
+            print_summary(
+                f"{names[variant]}: mean per-episode return ± std over {models} "
+                f"models, {out['episodes']} episodes each",
+                rows,
+            )
+    return out

@@ -1,0 +1,138 @@
+"""Greedy evaluation: shared layouts, priorities switching modules off, one compile per shape."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from modqn.config import Config, ConfigError
+from modqn.env import Cleaner
+from modqn.evaluation import (
+    _evaluate_jit,
+    episode_keys,
+    evaluate,
+    swap_modules,
+    trace_episode,
+)
+from modqn.networks import make_network
+
+CONFIG = Config.smoke()
+NET = make_network(CONFIG.network)
+EPISODES, STEPS, SEED = 3, 25, 7
+SETS = [(1.0, 1.0, 1.0), (1.0, 0.0, 1.0)]
+
+
+def seeds_params(key: int, seeds: int = 2):
+    return jax.vmap(NET.init)(jax.random.split(jax.random.key(key), seeds))
+
+
+@pytest.fixture(scope="module")
+def models():
+    return seeds_params(0), seeds_params(1)
+
+
+@pytest.fixture(scope="module")
+def two_sets(models):
+    a, b = models
+    return evaluate([a, b], CONFIG.network, SETS, EPISODES, SEED, STEPS, [True, False])
+
+
+def test_shapes_and_bounds(two_sets):
+    assert two_sets.returns.shape == (2, 2, 2, EPISODES, 3)
+    assert two_sets.lengths.shape == (2, 2, 2, EPISODES)
+    assert np.all(two_sets.lengths == STEPS)  # energy lasts 1000 steps: no episode ends early
+    ca = two_sets.returns[..., 0]
+    assert np.all((ca <= 0) & (ca >= -STEPS))
+    assert np.any(two_sets.returns != 0)
+
+
+def test_layouts_are_shared_by_runs_and_priority_sets(models):
+    a, b = models
+    reset_keys, step_roots = episode_keys(SEED, EPISODES)
+    base = jax.random.key(SEED)
+    for i in range(EPISODES):
+        expected = jax.random.split(jax.random.fold_in(base, i))
+        assert jnp.array_equal(jax.random.key_data(reset_keys[i]), jax.random.key_data(expected[0]))
+        assert jnp.array_equal(jax.random.key_data(step_roots[i]), jax.random.key_data(expected[1]))
+    env = Cleaner()
+    _, first_state = env.reset(reset_keys[1], env.default_params)
+    single = lambda p, prio: trace_episode(
+        jax.tree.map(lambda x: x[0], p),
+        CONFIG.network,
+        prio,
+        episode=1,
+        eval_seed=SEED,
+        max_steps=STEPS,
+    )
+    traces = [single(a, SETS[0]), single(b, SETS[0])]
+    assert not np.array_equal(traces[0].actions, traces[1].actions)  # different play...
+    for trace in traces:
+        for name in ("solids", "chargers", "dirt", "agent_pos"):
+            np.testing.assert_array_equal(
+                getattr(trace.states, name)[0], np.asarray(getattr(first_state, name))
+            )  # same map
+
+
+def test_trace_matches_the_batched_evaluation(models, two_sets):
+    a, _ = models
+    trace = trace_episode(
+        jax.tree.map(lambda x: x[1], a),
+        CONFIG.network,
+        SETS[0],
+        episode=2,
+        eval_seed=SEED,
+        max_steps=STEPS,
+    )
+    assert trace.observations.shape == (STEPS, 50, 50, 1)
+    np.testing.assert_allclose(trace.rewards.sum(0), two_sets.returns[0, 1, 0, 2], atol=1e-5)
+
+
+def test_priority_set_order_and_run_order_do_not_matter(models, two_sets):
+    a, b = models
+    swapped = evaluate([b, a], CONFIG.network, SETS[::-1], EPISODES, SEED, STEPS, [False, True])
+    np.testing.assert_array_equal(swapped.returns[::-1, :, ::-1], two_sets.returns)
+    other_seed = evaluate([a, b], CONFIG.network, SETS, EPISODES, SEED + 1, STEPS, [True, False])
+    assert not np.array_equal(other_seed.returns, two_sets.returns)
+
+
+def test_zero_priority_switches_a_module_off(models, two_sets):
+    a, b = models
+    # A single (static) set runs only the modules with positive weight: module 1 is not even
+    # computed, so NaN parameters in it change nothing.
+    static = evaluate([a], CONFIG.network, [SETS[1]], EPISODES, SEED, STEPS, [True])
+    # Vmapped among other sets, the zero weight contributes exactly zero: same outcomes.
+    np.testing.assert_array_equal(static.returns[0, :, 0], two_sets.returns[0, :, 1])
+    broken = swap_modules(a, {1: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), a[1])})
+    again = evaluate([broken], CONFIG.network, [SETS[1]], EPISODES, SEED, STEPS, [True])
+    np.testing.assert_array_equal(again.returns, static.returns)
+    # ...and the module's own parameters do matter when its weight is positive.
+    mixed = swap_modules(a, {1: b[1]})
+    with_b = evaluate([mixed], CONFIG.network, SETS, EPISODES, SEED, STEPS, [True])
+    assert not np.array_equal(with_b.returns[0, :, 0], two_sets.returns[0, :, 0])
+    np.testing.assert_array_equal(with_b.returns[0, :, 1], two_sets.returns[0, :, 1])
+
+
+def test_compiled_once_per_shape(models):
+    a, b = models
+    evaluate([a], CONFIG.network, SETS, EPISODES, SEED, STEPS, [True])
+    size = _evaluate_jit._cache_size()
+    evaluate(
+        [b, a], CONFIG.network, SETS[::-1], EPISODES, SEED + 3, STEPS, [False, True], mu_scale=0.02
+    )
+    assert _evaluate_jit._cache_size() == size
+
+
+def test_bad_inputs_are_named(models):
+    a, _ = models
+    with pytest.raises(ConfigError, match="expected 3 weights"):
+        evaluate([a], CONFIG.network, [(1.0, 1.0)], 1, SEED, 5, [True])
+    with pytest.raises(ConfigError, match="non-negative"):
+        evaluate([a], CONFIG.network, [(1.0, -1.0, 0.0)], 1, SEED, 5, [True])
+    with pytest.raises(ConfigError, match="one flag per run"):
+        evaluate([a], CONFIG.network, SETS, 1, SEED, 5, [True, False])
+    with pytest.raises(ConfigError, match="index 3"):
+        swap_modules(a, {3: a[0]})
+    with pytest.raises(ConfigError, match="shared trunk"):
+        swap_modules({"trunk": {}, "heads": ()}, {0: a[0]})
+    with pytest.raises(ConfigError, match="shapes differ"):
+        swap_modules(a, {0: jax.tree.map(lambda x: x[0], a[0])})
