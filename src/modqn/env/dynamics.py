@@ -74,28 +74,41 @@ def move(
 
     "Agent and motion": against each present solid whose gap (centre-to-rectangle distance
     minus REST_DISTANCE) the move would violate, the displacement's component along the
-    normal is clipped so the centre stops exactly REST_DISTANCE from the face, and the
-    tangential component v_t becomes max(0, v_t - friction * removed): sliding with Coulomb
-    friction, stopping head-on or in a corner. Gauss-Seidel over the solids, CLIP_PASSES
-    passes, normals from the closest point at the start pose. A start closer than
-    REST_DISTANCE (a free point tests the point only, so a start may lie within a disc's reach
-    of an obstacle) is pushed out by the clip. A final positional projection then moves the
-    centre to at least AGENT_RADIUS from every solid, so the disc never overlaps one. Steps
-    of 0.1 against solids at least 2 units thick cannot tunnel. pos, displacement [2] -> [2].
+    normal (from the closest point at the start pose) is clipped so the centre stops exactly
+    REST_DISTANCE from the face; Gauss-Seidel over the solids, CLIP_PASSES passes. Against a
+    single solid the agent then slides with Coulomb friction: the tangential component v_t
+    becomes max(0, v_t - friction * removed), `removed` the normal motion taken away. Against
+    two or more (a corner) the clips alone stop it, at REST_DISTANCE from both faces; braking
+    one face's approach by the other's friction would leave it short of the corner. A start
+    closer than REST_DISTANCE (a free point tests the point only, so a start may lie within a
+    disc's reach of an obstacle) is pushed out by the clip, and a final positional projection
+    (PROJECTION_PASSES passes) moves the centre to at least AGENT_RADIUS from every solid, so
+    the disc never overlaps one. Steps of 0.1 against solids at least 2 units thick cannot
+    tunnel. pos, displacement [2] -> [2].
     """
     distance, normal = rect_distance(pos, solids)
+    removed = [jnp.float32(0.0)] * solids.shape[0]
     for _ in range(CLIP_PASSES):
         for i in range(solids.shape[0]):
             d_n = jnp.dot(displacement, normal[i])
             allowed = REST_DISTANCE - distance[i]
             after, _ = rect_distance(pos + displacement, solids[i : i + 1])
             violated = solid_mask[i] & (after[0] < REST_DISTANCE) & (d_n < allowed)
-            removed = jnp.where(violated, allowed - d_n, 0.0)
-            tangent = displacement - d_n * normal[i]
-            speed_t = jnp.sqrt(jnp.sum(tangent**2))
-            kept = jnp.maximum(speed_t - friction * removed, 0.0) / jnp.maximum(speed_t, 1e-12)
-            clipped = allowed * normal[i] + tangent * kept
-            displacement = jnp.where(violated, clipped, displacement)
+            cut = jnp.where(violated, allowed - d_n, 0.0)
+            displacement = displacement + cut * normal[i]
+            removed[i] = removed[i] + cut
+    # Friction only when exactly one solid was in the way: a slide along one face.
+    removed = jnp.stack(removed)
+    contact = removed > 0
+    single = jnp.sum(contact) == 1
+    face = jnp.sum(jnp.where(contact[:, None], normal, 0.0), axis=0)
+    d_n = jnp.dot(displacement, face)
+    tangent = displacement - d_n * face
+    speed_t = jnp.sqrt(jnp.sum(tangent**2))
+    braking = friction * jnp.sum(removed)
+    kept = jnp.maximum(speed_t - braking, 0.0) / jnp.maximum(speed_t, 1e-12)
+    displacement = jnp.where(single, d_n * face + kept * tangent, displacement)
+
     new_pos = pos + displacement
     for _ in range(PROJECTION_PASSES):
         for i in range(solids.shape[0]):

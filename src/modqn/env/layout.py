@@ -29,21 +29,30 @@ def inside_any(points: jax.Array, rects: jax.Array, mask: jax.Array) -> jax.Arra
     return jnp.any(inside, axis=-1)
 
 
+def uniform_from_bits(bits: jax.Array) -> jax.Array:
+    """Uniform floats in [0, 1) from uint32 random bits, 24 bits each (exact in float32)."""
+    return (bits >> 8).astype(jnp.float32) * (1.0 / (1 << 24))
+
+
 def _candidates(key: jax.Array, count: int, half: jax.Array) -> jax.Array:
-    """`count` points uniform in [-half, half]^2 -> [count, 2]."""
-    return jax.random.uniform(key, (count, 2), minval=-half, maxval=half)
+    """`count` points uniform in [-half, half)^2 -> [count, 2]."""
+    unit = uniform_from_bits(jax.random.bits(key, (count, 2)))
+    return (2.0 * unit - 1.0) * half
 
 
 def _assign(
     points: jax.Array, todo: jax.Array, candidates: jax.Array, free: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """Give the k-th point still to do the k-th free candidate; returns (points, still todo)."""
-    count = candidates.shape[0]
-    free_index = jnp.nonzero(free, size=points.shape[0], fill_value=count)[0]
-    rank = jnp.cumsum(todo) - 1
-    chosen = free_index[jnp.clip(rank, 0, points.shape[0] - 1)]
-    placed = todo & (chosen < count)
-    picked = candidates[jnp.clip(chosen, 0, count - 1)]
+    """Give the k-th point still to do the k-th free candidate; returns (points, still todo).
+
+    Scatter- and gather-free (both are slow on CPU under vmap): a one-hot [N, K] match of each
+    point's rank among the points to do against each free candidate's rank among the free.
+    """
+    point_rank = jnp.cumsum(todo) - 1  # [N]
+    free_rank = jnp.where(free, jnp.cumsum(free) - 1, -1)  # [K]
+    match = todo[:, None] & (point_rank[:, None] == free_rank[None, :])  # [N, K]
+    placed = jnp.any(match, axis=-1)
+    picked = jnp.sum(jnp.where(match[:, :, None], candidates[None, :, :], 0.0), axis=1)
     return jnp.where(placed[:, None], picked, points), todo & ~placed
 
 
