@@ -20,22 +20,33 @@ from modqn.env.viewer import compose_frame
 _ENV = Cleaner()
 
 
-# Module-level jitted functions: every adapter instance shares their compilations.
+def _facts(state: EnvState, reward: jax.Array, terminated: jax.Array, truncated: jax.Array):
+    """What the host reads after a step, packed into one float32 [7] array (one transfer):
+    reward (3), terminated, truncated, energy, time (exact in float32 far beyond 2000 steps)."""
+    flags = jnp.stack([terminated, truncated, state.energy, state.time]).astype(jnp.float32)
+    return jnp.concatenate([reward.astype(jnp.float32), flags])
+
+
+# Module-level jitted functions: every adapter instance shares their compilations (the
+# params are traced arguments, so instances with different rules share them too).
 @jax.jit
 def _reset(key: jax.Array, params: EnvParams):
     key, subkey = jax.random.split(key)
     obs, state = _ENV.reset(subkey, params)
-    return key, obs, state
+    return key, state, obs, _facts(state, jnp.zeros(NUM_OBJECTIVES), False, False)
 
 
 @jax.jit
 def _step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     key, subkey = jax.random.split(key)
     obs, state, reward, terminated, truncated, _ = _ENV.step(subkey, state, action, params)
-    return key, obs, state, reward, terminated, truncated
+    return key, state, obs, _facts(state, reward, terminated, truncated)
 
 
-_observe = jax.jit(render_observation)
+@jax.jit
+def _observe(state: EnvState):
+    return render_observation(state), _facts(state, jnp.zeros(NUM_OBJECTIVES), False, False)
+
 
 # Per-objective reward bounds (ca, fc, rg); cleaning counts the dirt items touched in one step.
 REWARD_LOW = np.array([-1.0, 0.0, -1.0], dtype=np.float32)
@@ -158,6 +169,7 @@ class CleanerEnv(gym.Env):
                 f"unknown Cleaner parameter(s) {unknown}; EnvParams has {sorted(fields)}"
             )
         self.params = params.replace(**param_overrides) if param_overrides else params
+        self._params_on_device = jax.device_put(self.params)
         self.render_mode = render_mode
         self.render_size = int(render_size)
         self.observation_space = spaces.Box(0, 255, (OBS_SIZE, OBS_SIZE, 1), np.uint8)
@@ -168,6 +180,7 @@ class CleanerEnv(gym.Env):
         self._key: jax.Array | None = None
         self._state: EnvState | None = None
         self._obs: np.ndarray | None = None
+        self._energy, self._time = 0.0, 0
         self._window = None
         self._clock = None
 
@@ -181,13 +194,13 @@ class CleanerEnv(gym.Env):
         key = jax.random.PRNGKey(self.np_random.integers(0, 2**32, dtype=np.uint32))
         given = (options or {}).get("state")
         if given is None:
-            self._key, obs, self._state = _reset(key, self.params)
+            self._key, self._state, obs, facts = _reset(key, self._params_on_device)
         else:
             if not isinstance(given, EnvState):
                 raise TypeError(f"options['state'] must be an EnvState, got {type(given).__name__}")
-            self._key, self._state = key, given
-            obs = _observe(given)
-        self._obs = np.array(obs, dtype=np.uint8)
+            self._key, self._state = key, jax.tree.map(jnp.asarray, given)
+            obs, facts = _observe(self._state)
+        self._read(obs, facts)
         if self.render_mode == "human":
             self._render_human()
         return self._obs.copy(), self._info()
@@ -198,20 +211,26 @@ class CleanerEnv(gym.Env):
                 "CleanerEnv.step was called before reset: call env.reset(seed=...) first"
             )
         a = _validate_action(action)
-        self._key, obs, self._state, reward, terminated, truncated = _step(
-            self._key, self._state, jnp.int32(a), self.params
+        self._key, self._state, obs, facts = _step(
+            self._key, self._state, np.int32(a), self._params_on_device
         )
-        self._obs = np.array(obs, dtype=np.uint8)
+        facts = self._read(obs, facts)
         if self.render_mode == "human":
             self._render_human()
-        reward, info = self._reward_info(np.array(reward, dtype=np.float32))
-        return self._obs.copy(), reward, bool(terminated), bool(truncated), info
+        reward, info = self._reward_info(facts[:NUM_OBJECTIVES].copy())
+        return self._obs.copy(), reward, bool(facts[3]), bool(facts[4]), info
+
+    def _read(self, obs: jax.Array, facts: jax.Array) -> np.ndarray:
+        obs, facts = jax.device_get((obs, facts))
+        self._obs = np.array(obs, dtype=np.uint8)
+        self._energy, self._time = float(facts[5]), int(facts[6])
+        return facts
 
     def _reward_info(self, vector: np.ndarray) -> tuple[Any, dict[str, Any]]:
         return vector, self._info()
 
     def _info(self) -> dict[str, Any]:
-        return {"energy": float(self._state.energy), "time": int(self._state.time)}
+        return {"energy": self._energy, "time": self._time}
 
     def render(self):
         if self.render_mode is None:
@@ -271,6 +290,7 @@ class CleanerEnv(gym.Env):
     # Pickling: JAX arrays travel as numpy; a pygame window does not travel (reopened on render).
     def __getstate__(self) -> dict[str, Any]:
         d = self.__dict__.copy()
+        d["_params_on_device"] = None
         d["_window"] = None
         d["_clock"] = None
         d["_key"] = None if self._key is None else np.asarray(jax.device_get(self._key))
@@ -279,6 +299,7 @@ class CleanerEnv(gym.Env):
 
     def __setstate__(self, d: dict[str, Any]) -> None:
         self.__dict__.update(d)
+        self._params_on_device = jax.device_put(self.params)
         if self._key is not None:
             self._key = jnp.asarray(self._key)
         if self._state is not None:
