@@ -1,0 +1,1 @@
+"""Speed benchmarks of the environment and the learner."""

@@ -1,0 +1,162 @@
+"""Environment speed, observations rendered: the batched JAX env and the Gymnasium adapter."""
+
+from __future__ import annotations
+
+import datetime
+import json as json_lib
+import os
+import platform
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modqn.env import Cleaner, EnvParams
+from modqn.env.constants import NUM_ACTIONS
+
+DEFAULT_BATCH_SIZES = (1, 64, 1024, 4096, 16384)
+GROWTH = 1.1  # beyond 1024 envs, stop once a doubling-or-more of the batch gains less than 10%
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def make_batched_rollout(env: Cleaner, params: EnvParams, num_envs: int, steps: int):
+    """A jitted `rollout(key) -> (checksum, dones)`: `steps` auto-reset steps of `num_envs` envs.
+
+    Random actions; every observation is summed into a checksum so none can be optimised away.
+    The starting energies are spread over (0, 1] so that episodes end (and envs reset) at the
+    rate of a long run, about once per 1000 steps per env, from the first step on.
+    """
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+    step = jax.vmap(env.step_auto_reset, in_axes=(0, 0, 0, None))
+
+    def rollout(key: jax.Array):
+        key, reset_key, energy_key = jax.random.split(key, 3)
+        _, state = reset(jax.random.split(reset_key, num_envs), params)
+        energy = jax.random.uniform(energy_key, (num_envs,), minval=1e-3, maxval=1.0)
+        state = state.replace(energy=energy.astype(state.energy.dtype))
+
+        def body(carry, _):
+            key, state, checksum, dones = carry
+            key, action_key, step_key = jax.random.split(key, 3)
+            action = jax.random.randint(action_key, (num_envs,), 0, NUM_ACTIONS)
+            obs, state, _, terminated, truncated, _ = step(
+                jax.random.split(step_key, num_envs), state, action, params
+            )
+            checksum = checksum + jnp.sum(obs, dtype=jnp.int32)
+            dones = dones + jnp.sum(terminated | truncated, dtype=jnp.int32)
+            return (key, state, checksum, dones), None
+
+        init = (key, state, jnp.int32(0), jnp.int32(0))
+        (_, _, checksum, dones), _ = jax.lax.scan(body, init, None, length=steps)
+        return checksum, dones
+
+    return jax.jit(rollout)
+
+
+def bench_batched(num_envs: int, steps: int, repeats: int = 3, seed: int = 0) -> dict:
+    """Best-of-`repeats` steps per second of the jitted, vmapped, scanned env (compile excluded)."""
+    env = Cleaner()
+    rollout = make_batched_rollout(env, env.default_params, num_envs, steps)
+    key = jax.random.PRNGKey(seed)
+    t0 = time.perf_counter()
+    jax.block_until_ready(rollout(key))  # compile and warm up
+    compile_s = time.perf_counter() - t0
+    times, dones = [], 0
+    for i in range(repeats):
+        key_i = jax.random.fold_in(key, i + 1)
+        t0 = time.perf_counter()
+        _, d = jax.block_until_ready(rollout(key_i))
+        times.append(time.perf_counter() - t0)
+        dones = int(d)
+    best = min(times)
+    # The rollout's own reset of the batch is included in the timed run: a small overhead.
+    return {
+        "num_envs": num_envs,
+        "steps_per_s": num_envs * steps / best,
+        "steps": steps,
+        "seconds": best,
+        "all_steps_per_s": [num_envs * steps / t for t in times],
+        "episodes_ended": dones,
+        "compile_s": compile_s,
+    }
+
+
+def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0) -> dict:
+    """Steps per second of `gymnasium.make("cleaner-v0")` from Python, reset on episode end."""
+    import gymnasium
+
+    import modqn  # noqa: F401  (registers cleaner-v0)
+
+    env = gymnasium.make("cleaner-v0")
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(0, NUM_ACTIONS, size=warmup + steps)
+    env.reset(seed=seed)
+    resets = 0
+    t0 = 0.0
+    for i, a in enumerate(actions):
+        if i == warmup:
+            t0 = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(int(a))
+        if terminated or truncated:
+            env.reset()
+            resets += i >= warmup
+    seconds = time.perf_counter() - t0
+    env.close()
+    return {"steps_per_s": steps / seconds, "steps": steps, "seconds": seconds, "resets": resets}
+
+
+def run_env_bench(
+    batch_sizes: Sequence[int] = DEFAULT_BATCH_SIZES,
+    steps: int = 200,
+    json: bool = False,
+    gym_steps: int = 3000,
+    repeats: int = 3,
+) -> dict:
+    """Measure Cleaner's speed with observations rendered; return (and print) the figures.
+
+    Batched: `jit(vmap(step_auto_reset))` inside a `lax.scan` of `steps` steps with random
+    actions and resets, for each of `batch_sizes` in increasing order; past 1024 envs it stops
+    once a larger batch gains less than 10%. Gymnasium: one `cleaner-v0` stepped from Python.
+    Returns `{"batched": [{"num_envs": N, "steps_per_s": X, ...}, ...], "gymnasium":
+    {"steps_per_s": Y, ...}, ...}` with the machine's details. With `json=True` it prints that
+    one JSON object; otherwise a line per measurement as it goes.
+    """
+    say = (lambda *a: None) if json else print
+    batched = []
+    for n in sorted(batch_sizes):
+        r = bench_batched(n, steps, repeats=repeats)
+        batched.append(r)
+        say(f"batched  num_envs={n:>6}  {r['steps_per_s']:>12,.0f} steps/s")
+        if (
+            len(batched) >= 2
+            and n > 1024
+            and r["steps_per_s"] < GROWTH * batched[-2]["steps_per_s"]
+        ):
+            break
+    gym = bench_gymnasium(gym_steps)
+    say(f"gymnasium one env      {gym['steps_per_s']:>12,.0f} steps/s")
+    result = {
+        "batched": batched,
+        "gymnasium": gym,
+        "jax_version": jax.__version__,
+        "backend": jax.default_backend(),
+        "device": str(jax.devices()[0].device_kind),
+        "cpu_count": os.cpu_count(),
+        "cpu_model": _cpu_model(),
+        "date": datetime.date.today().isoformat(),
+    }
+    if json:
+        print(json_lib.dumps(result))
+    return result
