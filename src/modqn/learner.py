@@ -1,0 +1,82 @@
+"""One gradient update of all objective networks from one minibatch (section "Learning")."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import optax
+from flax import struct
+
+from modqn.config import Config
+from modqn.losses import modqn_loss
+from modqn.networks import Network, Params
+from modqn.replay import Transition
+
+
+@struct.dataclass
+class LearnerState:
+    """Online parameters theta, target parameters theta^-, and the optimiser state."""
+
+    params: Params
+    target_params: Params
+    opt_state: optax.OptState
+
+
+def make_optimizer(config: Config) -> optax.GradientTransformation:
+    """Adam (learning_rate, adam_eps) after global-norm clipping (max_grad_norm; 0 disables)."""
+    train = config.train
+    adam = optax.adam(train.learning_rate, eps=train.adam_eps)
+    if train.max_grad_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(train.max_grad_norm), adam)
+    return adam
+
+
+def init_learner(config: Config, network: Network, key: jax.Array) -> LearnerState:
+    """Fresh online parameters, a copy as the target, and a fresh optimiser state."""
+    params = network.init(key)
+    return LearnerState(
+        params=params, target_params=params, opt_state=make_optimizer(config).init(params)
+    )
+
+
+def make_update(
+    config: Config, network: Network
+) -> Callable[[LearnerState, Transition], tuple[LearnerState, dict]]:
+    """update(learner_state, batch) -> (learner_state, metrics): one Adam step on the sum of
+    every objective's L^Q + L^D + L^d, all networks learning from the same minibatch.
+
+    `decision_values` (MODQN-DV vs MODQN) does not change the losses: MODQN's decision-value
+    heads and scaling parameters still learn; only acting differs (every d_i = 1 there).
+    """
+    optimizer = make_optimizer(config)
+
+    def update(state: LearnerState, batch: Transition) -> tuple[LearnerState, dict]:
+        # s' through the online network (for a*) and the target network: no gradients.
+        online_t = jax.lax.stop_gradient(network.apply(state.params, batch.obs_t))
+        target_t = network.apply(state.target_params, batch.obs_t)
+
+        def loss_fn(params: Params):
+            online_tm1 = network.apply(params, batch.obs_tm1)
+            return modqn_loss(
+                online_tm1,
+                online_t,
+                target_t,
+                batch.action,
+                batch.reward,
+                batch.terminated,
+                config.train,
+            )
+
+        grads, metrics = jax.grad(loss_fn, has_aux=True)(state.params)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics["grad_norm"] = optax.tree.norm(grads)
+        return state.replace(params=params, opt_state=opt_state), metrics
+
+    return update
+
+
+def update_target(state: LearnerState) -> LearnerState:
+    """Hard target update: theta^- <- theta."""
+    return state.replace(target_params=state.params)

@@ -1,0 +1,276 @@
+"""Per-objective dueling DQNs with a decision-value output (section "MODQN-DV implementation")."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from modqn.config import NetworkConfig
+from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
+from modqn.scalarization import scaled_decision_value
+
+Params = Any
+
+# The paper's convolutional stack (the baselines defaults): (features, kernel, stride).
+CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
+
+# Chosen by measurement (src/modqn/bench/train_bench.py); backends not listed use "flax".
+# On XLA CPU the im2col convolution's weight gradient is a plain matmul, while the native
+# convolution's weight gradient runs many times slower than its forward pass.
+_AUTO_CONV = {"cpu": "im2col"}
+_AUTO_LAYOUT = {"cpu": "unrolled"}
+
+
+class NetworkOutput(NamedTuple):
+    """Outputs of the objective networks for a batch of observations."""
+
+    q: jax.Array  # [O, B, A] Q_i(s, a)
+    decision_value: jax.Array  # [O, B] raw decision value D_i(s)
+    scaled_decision_value: jax.Array  # [O, B] d_i = sigmoid(w_i * (D_i + b_i)) in (0, 1)
+
+
+def im2col_conv(
+    x: jax.Array, kernel: jax.Array, bias: jax.Array, strides: Sequence[int], padding: str
+) -> jax.Array:
+    """2-D convolution as strided-slice patches times one matmul; same maths as `nn.Conv`.
+
+    x [B, H, W, C], kernel [KH, KW, C, F], bias [F] -> [B, OH, OW, F].
+    """
+    kh, kw, cin, cout = kernel.shape
+    sh, sw = strides
+    pads = lax.padtype_to_pads(x.shape[1:3], (kh, kw), (sh, sw), padding)
+    x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
+    oh = (x.shape[1] - kh) // sh + 1
+    ow = (x.shape[2] - kw) // sw + 1
+    patches = [
+        x[:, i : i + sh * (oh - 1) + 1 : sh, j : j + sw * (ow - 1) + 1 : sw, :]
+        for i in range(kh)
+        for j in range(kw)
+    ]
+    # Feature order (i, j, c) matches kernel.reshape(KH * KW * C, F).
+    patches = jnp.concatenate(patches, axis=-1)
+    return patches @ kernel.reshape(kh * kw * cin, cout) + bias
+
+
+class Im2colConv(nn.Module):
+    """Drop-in for `nn.Conv` (same parameter names, shapes and initialisers)."""
+
+    features: int
+    kernel_size: tuple[int, int]
+    strides: tuple[int, int]
+    padding: str
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        shape = (*self.kernel_size, x.shape[-1], self.features)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        return im2col_conv(x, kernel, bias, self.strides, self.padding)
+
+
+class Torso(nn.Module):
+    """Three convolutions with ReLU, no pooling, flattened: [B, 50, 50, 1] in [0, 1] -> [B, F]."""
+
+    padding: str
+    conv: str  # "flax" | "im2col"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for index, (features, size, stride) in enumerate(CONV_LAYERS):
+            kwargs = dict(
+                features=features,
+                kernel_size=(size, size),
+                strides=(stride, stride),
+                padding=self.padding,
+                name=f"conv{index}",
+            )
+            x = nn.relu(nn.Conv(**kwargs)(x) if self.conv == "flax" else Im2colConv(**kwargs)(x))
+        return x.reshape(x.shape[0], -1)
+
+
+class DuelingHead(nn.Module):
+    """Dueling streams; D is one linear output on the state-value stream's hidden layer.
+
+    Q(s, a) = V(s) + A(s, a) - mean_a A(s, a) (the dueling architecture).
+    Returns q [B, A] and the raw decision value D [B].
+    """
+
+    hidden: int
+    num_actions: int
+
+    @nn.compact
+    def __call__(self, features: jax.Array) -> tuple[jax.Array, jax.Array]:
+        value_hidden = nn.relu(nn.Dense(self.hidden, name="value_hidden")(features))
+        value = nn.Dense(1, name="value")(value_hidden)
+        decision_value = nn.Dense(1, name="decision_value")(value_hidden)[:, 0]
+        advantage_hidden = nn.relu(nn.Dense(self.hidden, name="advantage_hidden")(features))
+        advantage = nn.Dense(self.num_actions, name="advantage")(advantage_hidden)
+        q = value + advantage - advantage.mean(axis=-1, keepdims=True)
+        return q, decision_value
+
+
+class ObjectiveNetwork(nn.Module):
+    """One objective's DQN: torso then dueling head."""
+
+    padding: str
+    conv: str
+    hidden: int
+    num_actions: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        features = Torso(self.padding, self.conv, name="torso")(x)
+        return DuelingHead(self.hidden, self.num_actions, name="head")(features)
+
+
+def _init_scaling() -> dict:
+    # The reference's d = sigmoid(w * (D + b)) starts at w = 1, b = 0 (alpha = 0, beta = 1).
+    return {"w": jnp.ones((), jnp.float32), "b": jnp.zeros((), jnp.float32)}
+
+
+def _stack(trees: Sequence[Params]) -> Params:
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
+
+
+@dataclasses.dataclass(frozen=True)
+class Network:
+    """The objective networks of MODQN-DV; hashable, so it can be closed over by `jax.jit`.
+
+    Parameters (the canonical format, relied on by checkpoints and module swapping):
+    trunk "separate": a tuple, one `{"network": ..., "scaling": {"w": (), "b": ()}}` per
+    objective; trunk "shared": `{"trunk": ..., "heads": (one {"network", "scaling"} each)}`.
+    """
+
+    config: NetworkConfig
+    num_objectives: int
+    num_actions: int
+    layout: str  # resolved: "unrolled" | "stacked"
+    conv: str  # resolved: "flax" | "im2col"
+
+    def _objective_module(self) -> ObjectiveNetwork:
+        return ObjectiveNetwork(
+            self.config.padding, self.conv, self.config.hidden, self.num_actions
+        )
+
+    def _torso(self) -> Torso:
+        return Torso(self.config.padding, self.conv)
+
+    def _head(self) -> DuelingHead:
+        return DuelingHead(self.config.hidden, self.num_actions)
+
+    def init(self, key: jax.Array) -> Params:
+        """Fresh parameters; the same key gives the same parameters for every layout and conv."""
+        dummy = jnp.zeros((1, OBS_SIZE, OBS_SIZE, 1), jnp.float32)
+        keys = jax.random.split(key, self.num_objectives + 1)
+        if self.config.trunk == "separate":
+            module = self._objective_module()
+            return tuple(
+                {"network": module.init(keys[i], dummy)["params"], "scaling": _init_scaling()}
+                for i in range(self.num_objectives)
+            )
+        torso = self._torso()
+        trunk = torso.init(keys[-1], dummy)["params"]
+        features = torso.apply({"params": trunk}, dummy)
+        head = self._head()
+        heads = tuple(
+            {"network": head.init(keys[i], features)["params"], "scaling": _init_scaling()}
+            for i in range(self.num_objectives)
+        )
+        return {"trunk": trunk, "heads": heads}
+
+    def apply(
+        self, params: Params, obs: jax.Array, objectives: Sequence[int] | None = None
+    ) -> NetworkOutput:
+        """obs uint8 [B, 50, 50, 1] -> NetworkOutput with one row per objective in `objectives`.
+
+        `objectives` (static) selects which objective networks run, default all, in that order.
+        """
+        chex.assert_rank(obs, 4)
+        objectives = tuple(range(self.num_objectives)) if objectives is None else tuple(objectives)
+        x = obs.astype(jnp.float32) / 255.0
+        if self.config.trunk == "shared":
+            features = self._torso().apply({"params": params["trunk"]}, x)
+            head = self._head()
+            outputs = [
+                (
+                    head.apply({"params": params["heads"][i]["network"]}, features),
+                    params["heads"][i]["scaling"],
+                )
+                for i in objectives
+            ]
+            q = jnp.stack([out[0][0] for out in outputs])
+            decision_value = jnp.stack([out[0][1] for out in outputs])
+            w = jnp.stack([out[1]["w"] for out in outputs])
+            b = jnp.stack([out[1]["b"] for out in outputs])
+        else:
+            module = self._objective_module()
+            selected = [params[i] for i in objectives]
+            if self.layout == "stacked":
+                stacked = _stack(selected)
+                q, decision_value = jax.vmap(lambda p: module.apply({"params": p}, x))(
+                    stacked["network"]
+                )
+                w, b = stacked["scaling"]["w"], stacked["scaling"]["b"]
+            else:
+                outputs = [module.apply({"params": p["network"]}, x) for p in selected]
+                q = jnp.stack([out[0] for out in outputs])
+                decision_value = jnp.stack([out[1] for out in outputs])
+                w = jnp.stack([p["scaling"]["w"] for p in selected])
+                b = jnp.stack([p["scaling"]["b"] for p in selected])
+        d = scaled_decision_value(decision_value, w[:, None], b[:, None])
+        return NetworkOutput(q=q, decision_value=decision_value, scaled_decision_value=d)
+
+
+def make_network(
+    network_config: NetworkConfig,
+    num_objectives: int = NUM_OBJECTIVES,
+    num_actions: int = NUM_ACTIONS,
+    backend: str | None = None,
+) -> Network:
+    """The objective networks for `network_config`; "auto" layout and conv resolve per backend."""
+    backend = backend or jax.default_backend()
+    layout = network_config.layout
+    if layout == "auto":
+        layout = _AUTO_LAYOUT.get(backend, "unrolled")
+    conv = network_config.conv
+    if conv == "auto":
+        conv = _AUTO_CONV.get(backend, "flax")
+    return Network(network_config, num_objectives, num_actions, layout, conv)
+
+
+def feature_map_sizes(padding: str) -> tuple[int, ...]:
+    """Spatial size after each convolution: SAME 13, 7, 7; VALID 11, 4, 2."""
+    size, sizes = OBS_SIZE, []
+    for _, kernel, stride in CONV_LAYERS:
+        size = -(-size // stride) if padding == "SAME" else (size - kernel) // stride + 1
+        sizes.append(size)
+    return tuple(sizes)
+
+
+def num_features(padding: str) -> int:
+    """Flattened torso output: SAME 3,136, VALID 256."""
+    return feature_map_sizes(padding)[-1] ** 2 * CONV_LAYERS[-1][0]
+
+
+def count_flops(network_config: NetworkConfig, num_actions: int = NUM_ACTIONS) -> float:
+    """Forward FLOPs (2 per multiply-add) per observation for one objective's network.
+
+    About 9.1 MFLOP with SAME padding and 2.0 MFLOP with VALID (hidden 128).
+    """
+    flops, channels = 0.0, 1
+    for (features, kernel, _), size in zip(
+        CONV_LAYERS, feature_map_sizes(network_config.padding), strict=True
+    ):
+        flops += 2.0 * size * size * kernel * kernel * channels * features
+        channels = features
+    hidden = network_config.hidden
+    flops += 2 * 2.0 * num_features(network_config.padding) * hidden  # two hidden layers
+    flops += 2.0 * hidden * (1 + 1 + num_actions)  # V, D and A outputs
+    return flops

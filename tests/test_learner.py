@@ -1,0 +1,102 @@
+"""Tests for one gradient update and the target update."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modqn.config import Config, NetworkConfig, TrainConfig
+from modqn.learner import init_learner, make_update, update_target
+from modqn.networks import make_network
+from modqn.replay import Transition
+
+CONFIG = Config(
+    network=NetworkConfig(padding="VALID", hidden=16),
+    train=TrainConfig(batch_size=8, replay_size=100, learning_rate=1e-3),
+)
+
+
+def _batch(seed, batch=8):
+    rng = np.random.default_rng(seed)
+    return Transition(
+        obs_tm1=jnp.asarray(rng.integers(0, 256, (batch, 50, 50, 1), dtype=np.uint8)),
+        action=jnp.asarray(rng.integers(0, 3, batch), jnp.int32),
+        reward=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], (batch, 3)), jnp.float32),
+        terminated=jnp.asarray(rng.random(batch) < 0.3),
+        obs_t=jnp.asarray(rng.integers(0, 256, (batch, 50, 50, 1), dtype=np.uint8)),
+    )
+
+
+def _setup(config=CONFIG):
+    network = make_network(config.network)
+    return network, init_learner(config, network, jax.random.key(0)), make_update(config, network)
+
+
+def _differs(a, b):
+    return any(
+        not np.array_equal(x, y)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+def test_update_changes_params_not_target_and_copy():
+    _, state, update = _setup()
+    new, metrics = jax.jit(update)(state, _batch(0))
+    assert _differs(new.params, state.params)
+    jax.tree.map(np.testing.assert_array_equal, new.target_params, state.target_params)
+    # Every objective's network and scaling parameters learn.
+    for old_tree, new_tree in zip(state.params, new.params, strict=True):
+        assert _differs(old_tree["network"], new_tree["network"])
+        assert _differs(old_tree["scaling"], new_tree["scaling"])
+    assert np.isfinite(float(metrics["loss"])) and metrics["loss_q"].shape == (3,)
+    copied = update_target(new)
+    jax.tree.map(np.testing.assert_array_equal, copied.target_params, new.params)
+
+
+def test_jit_matches_no_jit():
+    _, state, update = _setup()
+    batch = _batch(1, batch=2)
+    jitted, jitted_metrics = jax.jit(update)(state, batch)
+    with jax.disable_jit():
+        eager, eager_metrics = update(state, batch)
+    for a, b in zip(jax.tree.leaves(jitted), jax.tree.leaves(eager), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(jitted_metrics["loss"], eager_metrics["loss"], rtol=1e-5)
+
+
+def test_stacked_layout_same_update():
+    stacked = Config(
+        network=NetworkConfig(padding="VALID", hidden=16, layout="stacked", conv="flax"),
+        train=CONFIG.train,
+    )
+    _, state, update = _setup()
+    _, _, update_stacked = _setup(stacked)
+    batch = _batch(2)
+    a, _ = jax.jit(update)(state, batch)
+    b, _ = jax.jit(update_stacked)(state, batch)
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+
+
+def test_no_retracing():
+    _, state, update = _setup()
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(state, batch):
+        return update(state, batch)
+
+    for seed in range(3):
+        state, _ = step(state, _batch(seed))
+    chex.clear_trace_counter()
+
+
+def test_clipping_disabled_and_shared_trunk():
+    config = Config(
+        network=NetworkConfig(padding="VALID", hidden=16, trunk="shared"),
+        train=TrainConfig(batch_size=8, replay_size=100, max_grad_norm=0.0),
+    )
+    _, state, update = _setup(config)
+    new, metrics = jax.jit(update)(state, _batch(3))
+    assert _differs(new.params["trunk"], state.params["trunk"])
+    assert float(metrics["grad_norm"]) > 0

@@ -1,0 +1,148 @@
+"""Tests for the per-objective dueling networks."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from modqn.config import NetworkConfig
+from modqn.networks import (
+    count_flops,
+    feature_map_sizes,
+    im2col_conv,
+    make_network,
+    num_features,
+)
+
+
+def _obs(batch, seed=0):
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(rng.integers(0, 256, (batch, 50, 50, 1), dtype=np.uint8))
+
+
+def _network(padding="VALID", layout="unrolled", conv="im2col", trunk="separate", hidden=16):
+    config = NetworkConfig(padding=padding, hidden=hidden, trunk=trunk, layout=layout, conv=conv)
+    return _Jitted(make_network(config))
+
+
+class _Jitted:
+    """The network with jitted init and apply (eager convolutions are slow to run op by op)."""
+
+    def __init__(self, network):
+        self.network = network
+        self.init = jax.jit(network.init)
+        self.apply = jax.jit(network.apply, static_argnames="objectives")
+
+
+@pytest.mark.parametrize(("padding", "trunk"), [("SAME", "separate"), ("VALID", "shared")])
+def test_output_shapes(padding, trunk):
+    network = _network(padding, trunk=trunk)
+    out = network.apply(network.init(jax.random.key(0)), _obs(5))
+    assert out.q.shape == (3, 5, 3)
+    assert out.decision_value.shape == (3, 5)
+    assert out.scaled_decision_value.shape == (3, 5)
+    assert bool(jnp.all((out.scaled_decision_value > 0) & (out.scaled_decision_value < 1)))
+
+
+def test_feature_counts():
+    assert feature_map_sizes("SAME") == (13, 7, 7)
+    assert feature_map_sizes("VALID") == (11, 4, 2)
+    assert num_features("SAME") == 3136
+    assert num_features("VALID") == 256
+    for padding, expected in (("SAME", 3136), ("VALID", 256)):
+        shapes = jax.eval_shape(_network(padding).network.init, jax.random.key(0))
+        assert shapes[0]["network"]["head"]["value_hidden"]["kernel"].shape == (expected, 16)
+
+
+def test_param_format():
+    params = _network().init(jax.random.key(0))
+    assert isinstance(params, tuple) and len(params) == 3
+    for tree in params:
+        assert set(tree) == {"network", "scaling"}
+        assert float(tree["scaling"]["w"]) == 1.0 and float(tree["scaling"]["b"]) == 0.0
+        assert set(tree["network"]) == {"torso", "head"}
+    shared = _network(trunk="shared").init(jax.random.key(0))
+    assert set(shared) == {"trunk", "heads"} and len(shared["heads"]) == 3
+    assert set(shared["heads"][0]) == {"network", "scaling"}
+
+
+@pytest.mark.parametrize("padding", ["SAME", "VALID"])
+@pytest.mark.parametrize(("kernel", "stride"), [(8, 4), (4, 2), (3, 1)])
+def test_im2col_conv_matches_lax(padding, kernel, stride):
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(rng.normal(size=(2, 13, 13, 3)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(kernel, kernel, 3, 5)), jnp.float32)
+    b = jnp.asarray(rng.normal(size=(5,)), jnp.float32)
+    expected = (
+        jax.lax.conv_general_dilated(
+            x, w, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC")
+        )
+        + b
+    )
+    np.testing.assert_allclose(
+        im2col_conv(x, w, b, (stride, stride), padding), expected, rtol=1e-4, atol=1e-4
+    )
+
+
+@pytest.mark.parametrize(
+    ("padding", "variants"),
+    [
+        ("SAME", (("unrolled", "im2col"),)),
+        ("VALID", (("unrolled", "im2col"), ("stacked", "flax"), ("stacked", "im2col"))),
+    ],
+)
+def test_conv_impls_and_layouts_agree(padding, variants):
+    obs = _obs(2)
+    reference = _network(padding, "unrolled", "flax")
+    params = reference.init(jax.random.key(3))
+    # Same key, same parameters whatever the convolution kernel.
+    im2col_params = _network(padding, "unrolled", "im2col").init(jax.random.key(3))
+    jax.tree.map(np.testing.assert_array_equal, params, im2col_params)
+    expected = reference.apply(params, obs)
+    for layout, conv in variants:
+        out = _network(padding, layout, conv).apply(params, obs)
+        for got, want in zip(out, expected, strict=True):
+            np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-4)
+
+
+@pytest.mark.parametrize(("trunk", "layout"), [("separate", "stacked"), ("shared", "unrolled")])
+def test_objective_subset_equals_rows(trunk, layout):
+    network = _network(trunk=trunk, layout=layout)
+    params = network.init(jax.random.key(0))
+    obs = _obs(3)
+    full = network.apply(params, obs)
+    sub = network.apply(params, obs, objectives=(2, 0))
+    for got, want in zip(sub, full, strict=True):
+        np.testing.assert_allclose(got, want[jnp.array([2, 0])], rtol=1e-5, atol=1e-5)
+    assert network.apply(params, obs, objectives=(1,)).q.shape == (1, 3, 3)
+    # Different objectives have different initial networks.
+    assert not np.allclose(full.q[0], full.q[1])
+
+
+def test_keys():
+    network = _network()
+    a = network.init(jax.random.key(0))
+    b = network.init(jax.random.key(0))
+    c = network.init(jax.random.key(1))
+    jax.tree.map(np.testing.assert_array_equal, a, b)
+    kernel = lambda p: p[0]["network"]["torso"]["conv0"]["kernel"]
+    assert not np.allclose(kernel(a), kernel(c))
+
+
+def test_input_scaled_to_unit_interval():
+    network = _network()
+    params = network.init(jax.random.key(0))
+    black = network.apply(params, jnp.zeros((1, 50, 50, 1), jnp.uint8))
+    # All-zero input: every conv output is its bias (zeros), so Q is the head's bias-only value.
+    white = network.apply(params, jnp.full((1, 50, 50, 1), 255, jnp.uint8))
+    assert np.allclose(black.q, 0.0) and np.allclose(black.decision_value, 0.0)
+    assert np.all(np.isfinite(white.q)) and np.abs(white.q).max() < 10.0
+
+
+def test_flop_counts():
+    same = count_flops(NetworkConfig(padding="SAME"))
+    valid = count_flops(NetworkConfig(padding="VALID"))
+    conv = 2 * (11 * 11 * 64 * 32 + 4 * 4 * 16 * 32 * 64 + 2 * 2 * 9 * 64 * 64)
+    assert valid == conv + 2 * 2 * 256 * 128 + 2 * 128 * 5
+    assert same == pytest.approx(9.12e6, rel=1e-3)
+    assert valid == pytest.approx(1.97e6, rel=1e-3)
