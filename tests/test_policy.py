@@ -1,0 +1,73 @@
+"""The weight-conditioned policy face: eval(obs, w) drives the Gymnasium env."""
+
+from pathlib import Path
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import modqn  # noqa: F401  (registers cleaner-v0)
+from modqn.checkpoint import Run
+from modqn.config import Config, ConfigError
+from modqn.networks import make_network
+from modqn.policy import MODQNPolicy
+from modqn.scalarization import q_sigma
+
+CONFIG = Config.smoke()
+NET = make_network(CONFIG.network)
+PARAMS = jax.vmap(NET.init)(jax.random.split(jax.random.key(3), 2))  # [S = 2, ...]
+
+
+def reference_action(params, obs, w, use_dv=True):
+    out = NET.apply(params, jnp.asarray(obs)[None])
+    d = out.scaled_decision_value[:, 0] if use_dv else jnp.ones(3)
+    return int(jnp.argmax(q_sigma(out.q[:, 0], d, jnp.asarray(w, jnp.float32), jnp.zeros(3))))
+
+
+def test_drives_the_gymnasium_env():
+    env = gymnasium.make("cleaner-v0")
+    obs, _ = env.reset(seed=0)
+    run = Run(Path("x"), CONFIG, (0, 1), PARAMS, "best")
+    policy = MODQNPolicy(run, seed_index=1, mu_scale=0.0)
+    seed1 = jax.tree.map(lambda x: x[1], PARAMS)
+    total = np.zeros(3)
+    for _ in range(5):
+        w = np.array([0.5, 0.3, 0.2])
+        action = policy.eval(obs, w)
+        assert isinstance(action, int) and action == reference_action(seed1, obs, w)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += reward
+        assert not (terminated or truncated)
+    assert policy.last_decision_values.shape == (1, 3)
+    env.close()
+
+
+def test_batched_act_and_variants():
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, size=(4, 50, 50, 1), dtype=np.uint8)
+    weights = np.array([[1, 1, 1], [1, 0, 0], [0, 1, 0], [0.2, 0.3, 0.5]])
+    single = jax.tree.map(lambda x: x[0], PARAMS)
+    for use_dv in (True, False):
+        policy = MODQNPolicy(single, CONFIG.network, use_decision_values=use_dv, mu_scale=0.0)
+        actions = policy.act(obs, weights)
+        pairs = zip(obs, weights, strict=True)
+        expected = [reference_action(single, o, w, use_dv) for o, w in pairs]
+        np.testing.assert_array_equal(actions, expected)
+    assert policy.act(obs, [1, 1, 1]).shape == (4,)
+
+
+def test_bad_inputs():
+    policy = MODQNPolicy(PARAMS, CONFIG.network)
+    obs = np.zeros((50, 50, 1), np.uint8)
+    with pytest.raises(ConfigError, match="expected 3 weights"):
+        policy.eval(obs, [1, 1])
+    with pytest.raises(ConfigError, match="non-negative"):
+        policy.eval(obs, [1, -1, 0])
+    with pytest.raises(ValueError, match="obs"):
+        policy.act(obs, [1, 1, 1])
+    with pytest.raises(ConfigError, match="seed_index"):
+        MODQNPolicy(PARAMS, CONFIG.network, seed_index=2)
+    with pytest.raises(ConfigError, match="network_config"):
+        MODQNPolicy(PARAMS)
