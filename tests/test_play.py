@@ -1,0 +1,55 @@
+"""The live window: scripted keys on the dummy SDL driver, and the headless message."""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from modqn.checkpoint import Run
+from modqn.config import Config
+from modqn.networks import make_network
+from modqn.play import PlayError, PlaySession, check_display, play
+
+CONFIG = Config.smoke()
+
+
+def fake_run():
+    net = make_network(CONFIG.network)
+    params = jax.vmap(net.init)(jax.random.split(jax.random.key(5), 1))
+    return Run(Path("x"), CONFIG, (0,), params, "best")
+
+
+def test_headless_gives_a_clear_error(monkeypatch):
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER"):
+        monkeypatch.delenv(name, raising=False)
+    with pytest.raises(PlayError, match="no display: modqn play needs a screen"):
+        check_display()
+    with pytest.raises(PlayError, match="modqn render"):
+        play(fake_run())
+
+
+def test_keys_change_priorities():
+    session = PlaySession(fake_run(), priorities=(1.0, 1.0, 1.0))
+    for key in ["2", "down", "down", "3", "0", "1", "up"]:
+        assert session.handle_key(key)
+    np.testing.assert_allclose(session.priorities, [1.1, 0.8, 0.0])
+    session.handle_key("3")
+    session.handle_key("0")
+    assert session.priorities[2] == 1.0
+    assert not session.handle_key("escape")
+    session.handle_key("space")
+    time = int(session.state.time)
+    session.advance()
+    assert int(session.state.time) == time  # paused
+    session.handle_key("r")
+    assert session.episode == 1
+
+
+def test_a_few_frames_on_the_dummy_driver(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    session = play(fake_run(), priorities=(1, 1, 1), fps=1000, max_frames=4, keys=["1", "0", "r"])
+    assert session.priorities[0] == 0.0
+    assert session.episode == 1 and int(session.state.time) == 2  # r before frame 3
+    assert session.frame().shape == (300, 600, 3)
+    assert any("(off)" in line for line in session.status_lines())
