@@ -1,0 +1,110 @@
+"""Figures: training curves (sum of rewards per episode) and decision values in an episode."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from modqn.env.constants import OBJECTIVE_NAMES  # noqa: E402
+
+VARIANT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
+OBJECTIVE_COLOURS = ("red", "green", "blue")  # ca, fc, rg, as the video's bars
+
+
+def read_metrics(path: Path) -> dict[int, np.ndarray]:
+    """metrics.csv -> {seed: total reward per episode, in episode order}."""
+    by_seed: dict[int, list[tuple[int, float]]] = {}
+    with open(path, newline="") as handle:
+        for row in csv.DictReader(handle):
+            by_seed.setdefault(int(row["seed"]), []).append(
+                (int(row["episode"]), float(row["total"]))
+            )
+    return {s: np.array([v for _, v in sorted(rows)]) for s, rows in sorted(by_seed.items())}
+
+
+def smooth(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average; the first points average what there is so far."""
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) == 0:
+        return values
+    window = max(1, int(window))
+    cumsum = np.concatenate([[0.0], np.cumsum(values)])
+    stop = np.arange(1, len(values) + 1)
+    begin = np.maximum(0, stop - window)
+    return (cumsum[stop] - cumsum[begin]) / (stop - begin)
+
+
+def plot_training_curves(runs: dict[str, list[Path]], out: Path, smoothing: int = 100) -> Path:
+    """Smoothed sum of rewards per episode, one line per run and seed, one colour per label."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    plotted = 0
+    for k, (label, paths) in enumerate(runs.items()):
+        colour = VARIANT_COLOURS[k % len(VARIANT_COLOURS)]
+        first = True
+        for path in paths:
+            for _, totals in read_metrics(Path(path)).items():
+                if len(totals) == 0:
+                    continue
+                ax.plot(
+                    np.arange(1, len(totals) + 1),
+                    smooth(totals, smoothing),
+                    color=colour,
+                    alpha=0.7,
+                    lw=1,
+                    label=label if first else None,
+                )
+                first, plotted = False, plotted + 1
+    if plotted == 0:
+        plt.close(fig)
+        raise ValueError("plot_training_curves: no episodes in the given metrics files")
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"sum of rewards (moving average over {smoothing} episodes)")
+    ax.set_title("Training: sum of rewards of all objectives per episode")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_decision_values(trace, out: Path, title: str | None = None) -> Path:
+    """Each objective's scaled decision value d_i along an episode; markers where r_i != 0."""
+    d = np.asarray(trace.decision_values)
+    rewards = np.asarray(trace.rewards)
+    steps = np.arange(len(d))
+    fig, axes = plt.subplots(len(OBJECTIVE_NAMES), 1, figsize=(9, 6), sharex=True)
+    for i, (ax, name, colour) in enumerate(
+        zip(axes, OBJECTIVE_NAMES, OBJECTIVE_COLOURS, strict=True)
+    ):
+        ax.plot(steps, d[:, i], color=colour, lw=1, label=f"d ({name})")
+        hits = np.flatnonzero(rewards[:, i] != 0)
+        ax.scatter(
+            hits,
+            d[hits, i],
+            s=10,
+            color="black",
+            zorder=3,
+            label=f"reward != 0 ({len(hits)} steps)",
+        )
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("d")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("step")
+    p = ", ".join(f"{x:g}" for x in np.asarray(trace.priorities))
+    fig.suptitle(title or f"Scaled decision values along one evaluation episode (p = {p})")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -1,0 +1,201 @@
+"""The paper's experiment in one call: train both variants, evaluate, write tables and figures.
+
+Sections "Experiments" and "Results": MODQN-DV and MODQN trained over several seeds with all
+priorities 1, then every model evaluated greedily under the ten priority sets on one shared
+sequence of layouts; tables of the mean per-episode sums with Delta to the (1, 1, 1) row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from modqn.config import PAPER_PRIORITY_SETS, Config
+from modqn.env.constants import OBJECTIVE_SHORT
+from modqn.paper_results import paper_priority_sets, paper_sums
+from modqn.reporting import (
+    Table,
+    colours,
+    comparison_markdown,
+    deltas,
+    headline_counts,
+    headline_markdown,
+    make_table,
+    to_csv,
+    to_latex,
+    to_markdown,
+)
+
+VARIANTS = {"dv": "MODQN-DV", "nodv": "MODQN"}
+GIF_STEPS = 150
+
+
+def variant_config(config: Config, variant: str) -> Config:
+    return config.replace(train=dataclasses.replace(config.train, decision_values=variant == "dv"))
+
+
+def train_variants(config: Config, seeds: int, out: Path, progress: bool) -> dict[str, Path]:
+    """Train (or resume, or find finished) out/dv and out/nodv."""
+    from modqn.runner import train_run
+
+    paths = {}
+    for variant in VARIANTS:
+        path = out / variant
+        resume = (path / "run.json").exists()
+        paths[variant] = train_run(
+            variant_config(config, variant),
+            path,
+            seeds=seeds,
+            seed=0,
+            resume=resume,
+            progress=progress,
+        )
+    return paths
+
+
+def _jsonable(table: Table, other: Table) -> dict:
+    return {
+        "sums": table.sums.round(4).tolist(),
+        "deltas": [
+            [None if np.isnan(x) else round(float(x), 4) for x in row] for row in deltas(table)
+        ],
+        "marks": colours(table, other).tolist(),
+    }
+
+
+def write_reports(out: Path, ours: dict[str, Table], paper: dict[str, Table]) -> dict:
+    """Tables (md, tex, csv), the comparison with the paper and the headline counts."""
+    dv, nodv = ours["dv"], ours["nodv"]
+    (out / "table_dv.tex").write_text(to_latex(dv, nodv))
+    (out / "table_nodv.tex").write_text(to_latex(nodv, dv))
+    csv_text = to_csv(dv, nodv) + to_csv(nodv, dv).split("\n", 1)[1]
+    (out / "tables.csv").write_text(csv_text)
+    counts = headline_counts(dv, nodv)
+    paper_counts = headline_counts(paper["dv"], paper["nodv"])
+    md = [
+        "# Evaluation tables (ours)",
+        "",
+        "Mean per-episode sums over all seeds and episodes; Delta = (x - x_base) / |x_base| "
+        "* 100 against the (1, 1, 1) row, marked better/worse than the other variant's.",
+        "",
+        to_markdown(dv, nodv),
+        to_markdown(nodv, dv),
+        "## Headline counts",
+        "",
+        headline_markdown(counts, paper_counts),
+    ]
+    (out / "tables.md").write_text("\n".join(md))
+    comparison = [
+        "# Ours beside the paper's published numbers (ours / paper)",
+        "",
+        comparison_markdown(dv, paper["dv"]),
+        comparison_markdown(nodv, paper["nodv"]),
+    ]
+    (out / "comparison.md").write_text("\n".join(comparison))
+    return {"ours": counts, "paper_numbers": paper_counts}
+
+
+def reproduce(
+    preset: str = "quick",
+    seeds: int = 6,
+    out: Path = Path("runs/reproduce-quick"),
+    episodes: int | None = None,
+    progress: bool = True,
+) -> Path:
+    """Train MODQN-DV and MODQN over `seeds` seeds, evaluate under the paper's ten priority
+    sets, and write tables, comparison, headline counts, MORL metrics and figures into out."""
+    from modqn.checkpoint import load_run
+    from modqn.morl_metrics import morl_summary
+    from modqn.plots import plot_decision_values, plot_training_curves
+    from modqn.results import evaluate_loaded, summarise
+    from modqn.video import run_trace, trace_frames, truncate_trace, write_video
+
+    config = Config.preset_named(preset)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    paths = train_variants(config, seeds, out, progress)
+    trained = time.perf_counter()
+    runs = {v: load_run(p, which="best") for v, p in paths.items()}
+    sets = np.array(PAPER_PRIORITY_SETS, dtype=np.float64)
+    results = dict(zip(runs, evaluate_loaded(list(runs.values()), sets, episodes), strict=True))
+    evaluated = time.perf_counter()
+    per_model = {v: r.returns[0].mean(axis=2) for v, r in results.items()}  # [S, P, O]
+    ours = {v: make_table(VARIANTS[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
+    paper = {
+        v: Table(f"paper {VARIANTS[v]}", paper_priority_sets(), paper_sums(v)) for v in VARIANTS
+    }
+    counts = write_reports(out, ours, paper)
+    morl = {
+        "ours": morl_summary({v: t.sums[:, :3] for v, t in ours.items()}, sets),
+        "paper_numbers": morl_summary({v: t.sums[:, :3] for v, t in paper.items()}, sets),
+    }
+    plot_training_curves(
+        {VARIANTS[v]: [p / "metrics.csv"] for v, p in paths.items()}, out / "training_curves.png"
+    )
+    trace = run_trace(runs["dv"], (1.0, 1.0, 1.0), seed_index=0, episode=0)
+    plot_decision_values(trace, out / "decision_values.png")
+    short = truncate_trace(trace, GIF_STEPS)
+    write_video(trace_frames(short, size=200), out / "episode.gif", fps=20)
+    summary = {
+        "preset": preset,
+        "seeds": seeds,
+        "priority_sets": sets.tolist(),
+        "episodes": int(results["dv"].returns.shape[3]),
+        "eval_seed": config.eval.seed,
+        "eval_max_steps": config.eval.max_steps,
+        "runs": {v: str(p) for v, p in paths.items()},
+        "tables": {v: _jsonable(ours[v], ours[o]) for v, o in (("dv", "nodv"), ("nodv", "dv"))},
+        "per_seed_mean_returns": {v: m.round(4).tolist() for v, m in per_model.items()},
+        "summary": {v: summarise(r.returns[0], sets) for v, r in results.items()},
+        "paper": {v: _jsonable(paper[v], paper[o]) for v, o in (("dv", "nodv"), ("nodv", "dv"))},
+        "headline_counts": counts,
+        "morl": morl,
+        "seconds": {
+            "train": round(trained - started, 1),
+            "evaluate": round(evaluated - trained, 1),
+            "total": round(time.perf_counter() - started, 1),
+        },
+    }
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    print_reproduction(summary)
+    return out
+
+
+def print_reproduction(summary: dict) -> None:
+    """The reproduction's tables and headline counts in the terminal (rich)."""
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    console = Console()
+    for variant, name in VARIANTS.items():
+        table = RichTable(title=f"{name} (ours; paper in brackets)")
+        for col in ("p (ca, fc, rg)", *OBJECTIVE_SHORT, "total", "Delta total"):
+            table.add_column(col, justify="right")
+        ours, paper = summary["tables"][variant], summary["paper"][variant]
+        for i, p in enumerate(summary["priority_sets"]):
+            cells = [
+                f"{a:.1f} [{b:.1f}]" for a, b in zip(ours["sums"][i], paper["sums"][i], strict=True)
+            ]
+            d, mark = ours["deltas"][i][3], ours["marks"][i][3]
+            style = {1: "green", -1: "red"}.get(mark, "")
+            delta = "---" if d is None else f"[{style}]{d:.1f}%[/{style}]" if style else f"{d:.1f}%"
+            table.add_row(", ".join(f"{x:g}" for x in p), *cells, delta)
+        console.print(table)
+    c, pc = summary["headline_counts"]["ours"], summary["headline_counts"]["paper_numbers"]
+    console.print(
+        f"MODQN-DV's Delta of the total better than MODQN's: {c['total_better_with_dv']} of "
+        f"{c['changed_cases']} (paper: {pc['total_better_with_dv']} of {pc['changed_cases']})\n"
+        f"Highest-priority objective better with decision values: "
+        f"{c['top_priority_better_with_dv']} of {c['single_top_priority_cases']} "
+        f"(paper: {pc['top_priority_better_with_dv']} of {pc['single_top_priority_cases']})"
+    )
+
+
+def print_results(out: Path) -> None:
+    """Print the summary of a finished reproduction folder (its results.json)."""
+    print_reproduction(json.loads((Path(out) / "results.json").read_text()))

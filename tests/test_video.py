@@ -1,0 +1,53 @@
+"""Episode videos: frames with the map, the agent's view and decision-value bars."""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from PIL import Image
+
+from modqn.checkpoint import Run
+from modqn.config import Config, ConfigError
+from modqn.networks import make_network
+from modqn.video import render_episode, write_video
+
+CONFIG = Config.smoke()
+
+
+def fake_run():
+    net = make_network(CONFIG.network)
+    params = jax.vmap(net.init)(jax.random.split(jax.random.key(2), 2))
+    return Run(Path("x"), CONFIG, (0, 1), params, "best")
+
+
+def test_short_gif_has_expected_frames_and_size(tmp_path):
+    out = render_episode(
+        fake_run(),
+        (0.5, 0.3, 0.2),
+        tmp_path / "ep.gif",
+        seed_index=1,
+        episode=1,
+        max_steps=12,
+        size=100,
+    )
+    with Image.open(out) as gif:
+        assert gif.n_frames == 12
+        assert gif.size == (200, 100)  # map beside the agent's view
+        gif.seek(0)
+        first = np.asarray(gif.convert("RGB"))
+    assert first.std() > 0
+
+
+def test_mp4_and_bad_suffix(tmp_path):
+    frames = [np.full((100, 200, 3), i * 20, np.uint8) for i in range(5)]
+    out = write_video(frames, tmp_path / "v.mp4", fps=10)
+    assert out.stat().st_size > 0
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(out) as reader:
+        assert reader.get_meta_data()["size"] == (200, 100)
+    with pytest.raises(ConfigError, match=r"\.mp4 or \.gif"):
+        render_episode(fake_run(), (1, 1, 1), tmp_path / "ep.avi")
+    with pytest.raises(ConfigError, match="seed_index"):
+        render_episode(fake_run(), (1, 1, 1), tmp_path / "ep.gif", seed_index=5)
