@@ -1,0 +1,119 @@
+"""The Cleaner env class: API, jit vs no jit, vmap vs loop, determinism, retracing, auto-reset."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modqn.env import Cleaner, make_state, render_observation
+from modqn.env.constants import NUM_DIRT
+
+ENV = Cleaner()
+PARAMS = ENV.default_params
+T = 30
+
+
+def rollout(key, params):
+    """T steps with auto-reset from a reset: (obs [T, 50, 50, 1], reward [T, 3], states)."""
+    key_reset, key_run = jax.random.split(key)
+    obs, state = ENV.reset(key_reset, params)
+
+    def body(state, key):
+        key_action, key_step = jax.random.split(key)
+        action = jax.random.randint(key_action, (), 0, 3)
+        obs, state, reward, terminated, truncated, _ = ENV.step_auto_reset(
+            key_step, state, action, params
+        )
+        return state, (obs, reward, state.agent_pos, terminated | truncated)
+
+    _, out = jax.lax.scan(body, state, jax.random.split(key_run, T))
+    return out
+
+
+_rollout = jax.jit(rollout)
+
+
+def test_api_shapes_and_dtypes():
+    assert (ENV.num_actions, ENV.num_objectives, ENV.observation_shape) == (3, 3, (50, 50, 1))
+    obs, state = jax.jit(ENV.reset)(jax.random.key(0), PARAMS)
+    assert obs.shape == (50, 50, 1) and obs.dtype == jnp.uint8
+    assert (
+        state.agent_pos.shape == (2,) and state.agent_angle.shape == () and state.energy.shape == ()
+    )
+    obs, state, reward, terminated, truncated, info = jax.jit(ENV.step)(
+        jax.random.key(1), state, jnp.int32(1), PARAMS
+    )
+    assert obs.shape == (50, 50, 1) and obs.dtype == jnp.uint8
+    assert reward.shape == (3,) and reward.dtype == jnp.float32
+    assert terminated.shape == () and terminated.dtype == jnp.bool_
+    assert truncated.shape == () and truncated.dtype == jnp.bool_
+    assert info["collected"].shape == (NUM_DIRT,)
+    np.testing.assert_array_equal(obs, render_observation(state))
+
+
+def test_jit_and_no_jit_agree():
+    jitted = _rollout(jax.random.key(3), PARAMS)
+    with jax.disable_jit():
+        plain = rollout(jax.random.key(3), PARAMS)
+    np.testing.assert_array_equal(jitted[0], plain[0])
+    np.testing.assert_allclose(jitted[1], plain[1], atol=1e-6)
+    np.testing.assert_allclose(jitted[2], plain[2], atol=1e-5)
+
+
+def test_vmap_equals_a_python_loop_and_keys_matter():
+    keys = jax.random.split(jax.random.key(4), 8)
+    batched = jax.jit(jax.vmap(rollout, in_axes=(0, None)))(keys, PARAMS)
+    for i in range(8):
+        single = _rollout(keys[i], PARAMS)
+        np.testing.assert_array_equal(batched[0][i], single[0])
+        np.testing.assert_allclose(batched[2][i], single[2], atol=1e-6)
+    again = _rollout(keys[0], PARAMS)
+    np.testing.assert_array_equal(again[0], batched[0][0])
+    assert not np.array_equal(batched[0][0], batched[0][1])
+    starts = [jax.jit(ENV.reset)(k, PARAMS)[1] for k in keys[:2]]
+    assert not np.array_equal(starts[0].solids, starts[1].solids) or not np.array_equal(
+        starts[0].dirt, starts[1].dirt
+    )
+
+
+def test_no_retracing_across_calls_and_params():
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(key, state, action, params):
+        return ENV.step_auto_reset(key, state, action, params)
+
+    _, state = ENV.reset(jax.random.key(0), PARAMS)
+    for i in range(3):
+        params = PARAMS.replace(max_steps=100 + i)
+        _, state, *_ = step(jax.random.key(i), state, jnp.int32(i % 3), params)
+
+
+def test_auto_reset_starts_a_fresh_episode_and_keeps_the_terminal_facts():
+    dirt = np.full((NUM_DIRT, 2), -6.5)
+    state = make_state([], [], dirt, [0.0, 0.0], time=4)
+    params = PARAMS.replace(max_steps=5)
+    obs, new, reward, terminated, truncated, info = jax.jit(ENV.step_auto_reset)(
+        jax.random.key(9), state, jnp.int32(1), params
+    )
+    assert bool(truncated) and not bool(terminated) and bool(info["done"])
+    assert int(new.time) == 0 and float(new.energy) == 1.0 and float(new.agent_angle) == 0.0
+    assert int(info["final_state"].time) == 5
+    np.testing.assert_allclose(info["final_state"].agent_pos, [0.1, 0.0], atol=1e-6)
+    np.testing.assert_array_equal(obs, render_observation(new))
+    assert not np.array_equal(new.dirt, dirt)
+    # Not done: identical to step.
+    state = make_state([], [], dirt, [0.0, 0.0], time=1)
+    plain = jax.jit(ENV.step)(jax.random.key(9), state, jnp.int32(1), params)
+    auto = jax.jit(ENV.step_auto_reset)(jax.random.key(9), state, jnp.int32(1), params)
+    np.testing.assert_array_equal(plain[0], auto[0])
+    np.testing.assert_array_equal(plain[1].agent_pos, auto[1].agent_pos)
+    np.testing.assert_array_equal(plain[2], auto[2])
+
+
+def test_step_does_not_reset():
+    dirt = np.full((NUM_DIRT, 2), -6.5)
+    state = make_state([], [], dirt, [0.0, 0.0], time=4)
+    _, new, _, _, truncated, _ = jax.jit(ENV.step)(
+        jax.random.key(0), state, jnp.int32(1), PARAMS.replace(max_steps=5)
+    )
+    assert bool(truncated) and int(new.time) == 5
