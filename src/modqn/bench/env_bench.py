@@ -65,8 +65,13 @@ def make_batched_rollout(env: Cleaner, params: EnvParams, num_envs: int, steps: 
     return jax.jit(rollout)
 
 
-def bench_batched(num_envs: int, steps: int, repeats: int = 3, seed: int = 0) -> dict:
-    """Best-of-`repeats` steps per second of the jitted, vmapped, scanned env (compile excluded)."""
+def bench_batched(
+    num_envs: int, steps: int, repeats: int = 3, seed: int = 0, max_seconds: float = 60.0
+) -> dict:
+    """Best-of-`repeats` steps per second of the jitted, vmapped, scanned env (compile excluded).
+
+    Repeats stop early once the timed runs have taken `max_seconds` in all.
+    """
     env = Cleaner()
     rollout = make_batched_rollout(env, env.default_params, num_envs, steps)
     key = jax.random.PRNGKey(seed)
@@ -80,6 +85,8 @@ def bench_batched(num_envs: int, steps: int, repeats: int = 3, seed: int = 0) ->
         _, d = jax.block_until_ready(rollout(key_i))
         times.append(time.perf_counter() - t0)
         dones = int(d)
+        if sum(times) >= max_seconds:
+            break
     best = min(times)
     # The rollout's own reset of the batch is included in the timed run: a small overhead.
     return {
@@ -123,20 +130,27 @@ def run_env_bench(
     json: bool = False,
     gym_steps: int = 3000,
     repeats: int = 3,
+    max_seconds: float = 60.0,
 ) -> dict:
     """Measure Cleaner's speed with observations rendered; return (and print) the figures.
 
     Batched: `jit(vmap(step_auto_reset))` inside a `lax.scan` of `steps` steps with random
     actions and resets, for each of `batch_sizes` in increasing order; past 1024 envs it stops
-    once a larger batch gains less than 10%. Gymnasium: one `cleaner-v0` stepped from Python.
+    once a larger batch gains less than 10%, and skips a batch whose one rollout would take
+    over `max_seconds` at the best rate so far. Gymnasium: one `cleaner-v0` from Python.
     Returns `{"batched": [{"num_envs": N, "steps_per_s": X, ...}, ...], "gymnasium":
     {"steps_per_s": Y, ...}, ...}` with the machine's details. With `json=True` it prints that
     one JSON object; otherwise a line per measurement as it goes.
     """
     say = (lambda *a: None) if json else print
-    batched = []
+    batched, skipped = [], []
     for n in sorted(batch_sizes):
-        r = bench_batched(n, steps, repeats=repeats)
+        best_rate = max((r["steps_per_s"] for r in batched), default=None)
+        if best_rate is not None and n * steps / best_rate > max_seconds:
+            skipped.append(n)
+            say(f"batched  num_envs={n:>6}  skipped (one rollout would exceed {max_seconds:.0f} s)")
+            continue
+        r = bench_batched(n, steps, repeats=repeats, max_seconds=max_seconds)
         batched.append(r)
         say(f"batched  num_envs={n:>6}  {r['steps_per_s']:>12,.0f} steps/s")
         if (
@@ -150,6 +164,7 @@ def run_env_bench(
     result = {
         "batched": batched,
         "gymnasium": gym,
+        "skipped_num_envs": skipped,
         "jax_version": jax.__version__,
         "backend": jax.default_backend(),
         "device": str(jax.devices()[0].device_kind),
