@@ -1,0 +1,81 @@
+"""End to end on the smoke preset: train both variants, evaluate, tables, figures, CLI faces."""
+
+import json
+
+import numpy as np
+import pytest
+
+from modqn.checkpoint import RunError
+from modqn.config import ConfigError
+from modqn.evaluation import evaluate_runs
+from modqn.plots import read_metrics
+from modqn.reproduce import reproduce
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro")
+    reproduce("smoke", seeds=2, out=out, episodes=2, progress=False)
+    return out
+
+
+def test_reproduce_writes_everything(reproduced):
+    for name in (
+        "tables.md",
+        "table_dv.tex",
+        "table_nodv.tex",
+        "tables.csv",
+        "comparison.md",
+        "training_curves.png",
+        "decision_values.png",
+        "episode.gif",
+        "results.json",
+    ):
+        assert (reproduced / name).stat().st_size > 0, name
+    results = json.loads((reproduced / "results.json").read_text())
+    assert results["episodes"] == 2 and len(results["priority_sets"]) == 10
+    per_seed = np.array(results["per_seed_mean_returns"]["dv"])
+    assert per_seed.shape == (2, 10, 3)
+    sums = np.array(results["tables"]["dv"]["sums"])
+    np.testing.assert_allclose(sums[:, :3], per_seed.mean(0), atol=1e-3)
+    assert results["headline_counts"]["paper_numbers"]["total_better_with_dv"] == 7
+    assert 0 <= results["headline_counts"]["ours"]["total_better_with_dv"] <= 9
+    assert "\\cellcolor" in (reproduced / "table_dv.tex").read_text()
+    assert len(read_metrics(reproduced / "dv" / "metrics.csv")) == 2  # one curve per seed
+
+
+def test_reproduce_resumes_a_finished_folder(reproduced):
+    before = (reproduced / "dv" / "metrics.csv").read_text()
+    reproduce("smoke", seeds=2, out=reproduced, episodes=2, progress=False)
+    assert (reproduced / "dv" / "metrics.csv").read_text() == before
+
+
+def test_evaluate_runs(reproduced, capsys):
+    runs = [reproduced / "dv", reproduced / "nodv"]
+    out = evaluate_runs(runs, priorities=(0.5, 0.3, 0.2), episodes=2, json=True)
+    assert set(out["variants"]) == {"dv", "nodv"} and out["episodes"] == 2
+    row = out["variants"]["dv"][0]
+    assert row["priorities"] == [0.5, 0.3, 0.2]
+    assert row["total"] == pytest.approx(row["ca"] + row["fc"] + row["rg"])
+    assert capsys.readouterr().out == ""
+    evaluate_runs(runs[:1], priorities=(0.5, 0.3, 0.2), episodes=2)  # same program: no compile
+    assert "MODQN-DV" in capsys.readouterr().out
+    paper_sets = evaluate_runs(runs, episodes=2, json=True)  # as in reproduce: no compile
+    results = json.loads((reproduced / "results.json").read_text())
+    assert paper_sets["variants"]["nodv"] == results["summary"]["nodv"]
+    assert len(paper_sets["variants"]["nodv"]) == 10
+
+
+def test_evaluate_runs_bad_inputs(reproduced, tmp_path):
+    run = [reproduced / "dv"]
+    with pytest.raises(ConfigError, match="expected 3 weights"):
+        evaluate_runs(run, priorities=(1, 1))
+    with pytest.raises(ConfigError, match="non-negative"):
+        evaluate_runs(run, priorities=(1, -1, 1))
+    with pytest.raises(RunError, match="no such run folder"):
+        evaluate_runs([tmp_path / "missing"])
+    (tmp_path / "foreign").mkdir()
+    with pytest.raises(RunError, match="not a modqn run folder"):
+        evaluate_runs([tmp_path / "foreign"])
+    with pytest.raises(ConfigError, match="unknown 'tables'"):
+        evaluate_runs(run, priority_sets="tables")
