@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import shutil
 import time
 from pathlib import Path
@@ -22,6 +23,15 @@ METRIC_COLUMNS = (
     + ["total", "length"]
     + [f"d_{o}" for o in OBJECTIVE_SHORT]
 )
+
+
+@functools.lru_cache(maxsize=8)
+def compiled_trainer(config: Config):
+    """Jitted, seed-vmapped `init` and `run_chunk`, shared by every run of the same config."""
+    trainer = make_train(config)
+    init = jax.jit(jax.vmap(trainer.init))
+    run_chunk = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)), donate_argnums=0)
+    return init, run_chunk
 
 
 def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bool, force: bool):
@@ -109,6 +119,26 @@ def _truncate_metrics(path: Path, step: int) -> list[dict]:
     return rows
 
 
+def select_best(recent: list[list[float]], best_score: list[float], window: int):
+    """The reference's model selection, per seed: keep params whose mean total over the last
+    `window` episodes beats the best so far. Until a seed has played `window` episodes its
+    latest params stand in. Returns (which seeds take the current params, new best scores)."""
+    take, scores = [], []
+    for totals, best in zip(recent, best_score, strict=True):
+        full = len(totals) >= window
+        better = full and float(np.mean(totals)) > best
+        take.append(better or not full)
+        scores.append(float(np.mean(totals)) if better else best)
+    return np.array(take), scores
+
+
+def _where_seed(take: np.ndarray, new, old):
+    """Per seed, `new` where `take` else `old` (leading seed axis on every leaf)."""
+    return jax.tree.map(
+        lambda a, b: jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old
+    )
+
+
 def _recent_totals(rows: list[dict], seeds: list[int], window: int) -> list[list[float]]:
     return [[float(r["total"]) for r in rows if int(r["seed"]) == s][-window:] for s in seeds]
 
@@ -137,10 +167,8 @@ def train_run(
         "steps_done": 0,
     }
     ckpt.write_json_atomic(out / "config.json", config.to_dict())
-    trainer = make_train(config)
     tc = config.train
-    init = jax.jit(jax.vmap(trainer.init))
-    run_chunk = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)), donate_argnums=0)
+    init, run_chunk = compiled_trainer(config)
     state = init(seed_keys(seed, seeds))
     best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
     best_score = [-np.inf] * seeds
@@ -172,20 +200,10 @@ def train_run(
             with open(metrics_path, "a", newline="") as f:
                 csv.writer(f).writerows(new_rows)
             rows += [dict(zip(METRIC_COLUMNS, map(str, r), strict=True)) for r in new_rows]
-            recent = _recent_totals(rows, seed_ids, tc.best_window)
-            improved = np.array(
-                [len(r) >= tc.best_window and np.mean(r) > b for r, b in zip(recent, best_score)]
+            take, best_score = select_best(
+                _recent_totals(rows, seed_ids, tc.best_window), best_score, tc.best_window
             )
-            best_score = [
-                float(np.mean(r)) if i else b for r, b, i in zip(recent, best_score, improved)
-            ]
-            never_scored = np.array([b == -np.inf for b in best_score])
-            take = improved | never_scored  # until a seed has a full window, keep its latest
-            best_params = jax.tree.map(
-                lambda new, old: jnp.where(take.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
-                state.learner.params,
-                best_params,
-            )
+            best_params = _where_seed(take, state.learner.params, best_params)
             meta = {"step": step, "best_score": best_score, "episodes": counts}
             store.save(step, state, state.learner.params, best_params, meta)
             info["steps_done"] = step
