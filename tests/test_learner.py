@@ -59,8 +59,10 @@ def test_jit_matches_no_jit():
     jitted, jitted_metrics = jax.jit(update)(state, batch)
     with jax.disable_jit():
         eager, eager_metrics = update(state, batch)
+    np.testing.assert_allclose(jitted_metrics["grad_norm"], eager_metrics["grad_norm"], rtol=1e-4)
+    # Adam's first step is about lr * sign(g): tiny gradients may round either way.
     for a, b in zip(jax.tree.leaves(jitted), jax.tree.leaves(eager), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(jitted_metrics["loss"], eager_metrics["loss"], rtol=1e-5)
 
 
@@ -72,10 +74,12 @@ def test_stacked_layout_same_update():
     _, state, update = _setup()
     _, _, update_stacked = _setup(stacked)
     batch = _batch(2)
-    a, _ = jax.jit(update)(state, batch)
-    b, _ = jax.jit(update_stacked)(state, batch)
+    a, metrics_a = jax.jit(update)(state, batch)
+    b, metrics_b = jax.jit(update_stacked)(state, batch)
+    np.testing.assert_allclose(metrics_a["grad_norm"], metrics_b["grad_norm"], rtol=1e-4)
+    # Adam's first step is about lr * sign(g): tiny gradients may round either way.
     for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
-        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4)
 
 
 def test_no_retracing():

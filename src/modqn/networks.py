@@ -49,6 +49,16 @@ def im2col_conv(
     x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
     oh = (x.shape[1] - kh) // sh + 1
     ow = (x.shape[2] - kw) // sw + 1
+    if (sh, sw) != (1, 1) and kh % sh == 0 and kw % sw == 0:
+        # Space-to-depth: a KxK stride-s convolution is a (K/s)x(K/s) stride-1 convolution of
+        # the image folded into sxs blocks, so far fewer slices (conv0: 4 instead of 64).
+        batch = x.shape[0]
+        bh, bw = oh - 1 + kh // sh, ow - 1 + kw // sw
+        x = x[:, : bh * sh, : bw * sw, :].reshape(batch, bh, sh, bw, sw, cin)
+        x = x.transpose(0, 1, 3, 2, 4, 5).reshape(batch, bh, bw, sh * sw * cin)
+        kernel = kernel.reshape(kh // sh, sh, kw // sw, sw, cin, cout)
+        kernel = kernel.transpose(0, 2, 1, 3, 4, 5).reshape(kh // sh, kw // sw, -1, cout)
+        kh, kw, cin, sh, sw = kh // sh, kw // sw, sh * sw * cin, 1, 1
     patches = [
         x[:, i : i + sh * (oh - 1) + 1 : sh, j : j + sw * (ow - 1) + 1 : sw, :]
         for i in range(kh)

@@ -1,0 +1,148 @@
+"""Speed of one gradient update and of the acting step, per network layout (`modqn bench train`).
+
+FLOPs per update are counted from the layer shapes (`modqn.networks.count_flops`, F per
+observation and objective): the online forward and backward passes on s, counted as 3F
+(backward = 2x forward), plus two forwards on s' (online network for the double-Q argmax,
+target network for its value): 5 * F * batch * objectives. Optimiser and loss arithmetic
+are not counted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json as json_module
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modqn.config import Config, NetworkConfig
+from modqn.env.constants import NUM_OBJECTIVES, OBS_SIZE
+from modqn.learner import init_learner, make_update
+from modqn.networks import count_flops, make_network
+from modqn.replay import Transition
+from modqn.scalarization import select_action
+
+BATCH_SIZE = 32
+
+
+def _time_ms(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time of `fn()` in ms, after one warm-up (compilation) call."""
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e3)
+
+
+def _batch(key: jax.Array, batch_size: int = BATCH_SIZE) -> Transition:
+    keys = jax.random.split(key, 5)
+    obs_shape = (batch_size, OBS_SIZE, OBS_SIZE, 1)
+    return Transition(
+        obs_tm1=jax.random.randint(keys[0], obs_shape, 0, 256).astype(jnp.uint8),
+        action=jax.random.randint(keys[1], (batch_size,), 0, 3),
+        reward=jax.random.choice(keys[2], jnp.array([-1.0, 0.0, 1.0]), (batch_size, 3)),
+        terminated=jax.random.uniform(keys[3], (batch_size,)) < 0.05,
+        obs_t=jax.random.randint(keys[4], obs_shape, 0, 256).astype(jnp.uint8),
+    )
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
+    """Measured float32 matrix-multiply rate of this backend, in GFLOP/s."""
+    a = jax.random.normal(jax.random.key(0), (size, size), jnp.float32)
+    matmul = jax.jit(lambda x: x @ x)
+    return 2.0 * size**3 / (_time_ms(lambda: matmul(a), repeats) / 1e3) / 1e9
+
+
+def _update_ms(config: Config, repeats: int) -> float:
+    network = make_network(config.network)
+    state = init_learner(config, network, jax.random.key(0))
+    update = jax.jit(make_update(config, network))
+    batch = _batch(jax.random.key(1))
+    return _time_ms(lambda: update(state, batch), repeats)
+
+
+def _acting_ms(config: Config, repeats: int) -> float:
+    network = make_network(config.network)
+    params = network.init(jax.random.key(0))
+    priorities = jnp.ones(NUM_OBJECTIVES)
+
+    @jax.jit
+    def act(params, obs, key):
+        out = network.apply(params, obs)
+        return select_action(
+            key, out.q[:, 0], out.scaled_decision_value[:, 0], priorities, 0.1, True, 0.01
+        )
+
+    obs = jnp.zeros((1, OBS_SIZE, OBS_SIZE, 1), jnp.uint8)
+    key = jax.random.key(2)
+    return _time_ms(lambda: act(params, obs, key), repeats)
+
+
+def _seeds_ms(config: Config, num_seeds: int, repeats: int) -> float:
+    """Wall time of one update of `num_seeds` independent learners vmapped in one program."""
+    network = make_network(config.network)
+    keys = jax.random.split(jax.random.key(0), num_seeds)
+    states = jax.vmap(lambda k: init_learner(config, network, k))(keys)
+    batches = jax.vmap(_batch)(jax.random.split(jax.random.key(1), num_seeds))
+    update = jax.jit(jax.vmap(make_update(config, network)))
+    return _time_ms(lambda: update(states, batches), repeats)
+
+
+def run_train_bench(
+    padding: str = "VALID",
+    seeds: tuple[int, ...] = (1, 2, 4),
+    repeats: int = 20,
+    json: bool = False,
+) -> dict:
+    """Measure update and acting costs; returns (and with `json=True` prints) a flat dict.
+
+    `ms_per_update` and `efficiency` are for the default ("auto") layout and convolution on
+    this backend; `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost.
+    """
+    base = Config(network=NetworkConfig(padding=padding))
+    default = make_network(base.network)
+    flops = count_flops(base.network)
+    gflop_per_update = 5.0 * flops * BATCH_SIZE * NUM_OBJECTIVES / 1e9
+    peak = matmul_gflops(repeats=repeats)
+
+    def with_network(**changes) -> Config:
+        return base.replace(network=dataclasses.replace(base.network, **changes))
+
+    layouts = {}
+    for conv in ("flax", "im2col"):
+        for layout in ("unrolled", "stacked"):
+            layouts[f"{layout}/{conv}"] = _update_ms(
+                with_network(layout=layout, conv=conv), repeats
+            )
+        layouts[f"shared/{conv}"] = _update_ms(with_network(trunk="shared", conv=conv), repeats)
+    default_name = f"{default.layout}/{default.conv}"
+    ms_per_update = layouts[default_name]
+    per_seed = {str(s): _seeds_ms(base, s, max(3, repeats // s)) / s for s in seeds}
+    # The matmul rate drifts on a shared machine: measure it again and keep the better figure.
+    peak = max(peak, matmul_gflops(repeats=repeats))
+    result = {
+        "padding": padding,
+        "backend": jax.default_backend(),
+        "default_layout": default_name,
+        "ms_per_update": ms_per_update,
+        "gflop_per_update": gflop_per_update,
+        "mflop_forward_per_observation": flops / 1e6,
+        "matmul_gflops": peak,
+        "achieved_gflops": gflop_per_update / (ms_per_update / 1e3),
+        "efficiency": gflop_per_update / (ms_per_update / 1e3) / peak,
+        "layouts_ms_per_update": layouts,
+        "acting_ms": _acting_ms(base, repeats),
+        "seeds_ms_per_seed": per_seed,
+    }
+    if json:
+        print(json_module.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    run_train_bench(json=True)
