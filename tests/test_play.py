@@ -26,7 +26,7 @@ def test_headless_gives_a_clear_error(monkeypatch):
     with pytest.raises(PlayError, match="no display: modqn play needs a screen"):
         check_display()
     with pytest.raises(PlayError, match="modqn render"):
-        play(fake_run())
+        play(object())  # refused before the run is even looked at
 
 
 def test_keys_change_priorities():
