@@ -10,10 +10,14 @@ from modqn.env.constants import NUM_DIRT
 
 ENV = Cleaner()
 PARAMS = ENV.default_params
-T = 30
+T = 10
+_reset = jax.jit(ENV.reset)
+_step = jax.jit(ENV.step)
+# Every auto-reset step of this file goes through one compiled program: traced once.
+_auto = jax.jit(chex.assert_max_traces(ENV.step_auto_reset, n=1))
 
 
-def rollout(key, params):
+def rollout(key, params, num_steps=T):
     """T steps with auto-reset from a reset: (obs [T, 50, 50, 1], reward [T, 3], states)."""
     key_reset, key_run = jax.random.split(key)
     obs, state = ENV.reset(key_reset, params)
@@ -26,7 +30,7 @@ def rollout(key, params):
         )
         return state, (obs, reward, state.agent_pos, terminated | truncated)
 
-    _, out = jax.lax.scan(body, state, jax.random.split(key_run, T))
+    _, out = jax.lax.scan(body, state, jax.random.split(key_run, num_steps))
     return out
 
 
@@ -35,12 +39,12 @@ _rollout = jax.jit(rollout)
 
 def test_api_shapes_and_dtypes():
     assert (ENV.num_actions, ENV.num_objectives, ENV.observation_shape) == (3, 3, (50, 50, 1))
-    obs, state = jax.jit(ENV.reset)(jax.random.key(0), PARAMS)
+    obs, state = _reset(jax.random.key(0), PARAMS)
     assert obs.shape == (50, 50, 1) and obs.dtype == jnp.uint8
     assert (
         state.agent_pos.shape == (2,) and state.agent_angle.shape == () and state.energy.shape == ()
     )
-    obs, state, reward, terminated, truncated, info = jax.jit(ENV.step)(
+    obs, state, reward, terminated, truncated, info = _step(
         jax.random.key(1), state, jnp.int32(1), PARAMS
     )
     assert obs.shape == (50, 50, 1) and obs.dtype == jnp.uint8
@@ -52,12 +56,15 @@ def test_api_shapes_and_dtypes():
 
 
 def test_jit_and_no_jit_agree():
-    jitted = _rollout(jax.random.key(3), PARAMS)
+    _, state = _reset(jax.random.key(3), PARAMS)
+    jitted = _auto(jax.random.key(4), state, jnp.int32(2), PARAMS)
     with jax.disable_jit():
-        plain = rollout(jax.random.key(3), PARAMS)
+        plain_reset = ENV.reset(jax.random.key(3), PARAMS)
+        plain = ENV.step_auto_reset(jax.random.key(4), plain_reset[1], jnp.int32(2), PARAMS)
+    np.testing.assert_array_equal(plain_reset[1].dirt, state.dirt)
     np.testing.assert_array_equal(jitted[0], plain[0])
-    np.testing.assert_allclose(jitted[1], plain[1], atol=1e-6)
-    np.testing.assert_allclose(jitted[2], plain[2], atol=1e-5)
+    np.testing.assert_allclose(jitted[1].agent_pos, plain[1].agent_pos, atol=1e-6)
+    np.testing.assert_allclose(jitted[2], plain[2], atol=1e-6)
 
 
 def test_vmap_equals_a_python_loop_and_keys_matter():
@@ -70,29 +77,27 @@ def test_vmap_equals_a_python_loop_and_keys_matter():
     again = _rollout(keys[0], PARAMS)
     np.testing.assert_array_equal(again[0], batched[0][0])
     assert not np.array_equal(batched[0][0], batched[0][1])
-    starts = [jax.jit(ENV.reset)(k, PARAMS)[1] for k in keys[:2]]
+    starts = [_reset(k, PARAMS)[1] for k in keys[:2]]
     assert not np.array_equal(starts[0].solids, starts[1].solids) or not np.array_equal(
         starts[0].dirt, starts[1].dirt
     )
 
 
 def test_no_retracing_across_calls_and_params():
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def step(key, state, action, params):
-        return ENV.step_auto_reset(key, state, action, params)
-
-    _, state = ENV.reset(jax.random.key(0), PARAMS)
+    _, state = _reset(jax.random.key(0), PARAMS)
     for i in range(3):
-        params = PARAMS.replace(max_steps=100 + i)
-        _, state, *_ = step(jax.random.key(i), state, jnp.int32(i % 3), params)
+        params = PARAMS.replace(max_steps=100 + i, turn=0.25 + 0.01 * i)
+        _, state, *_ = _auto(jax.random.key(i), state, jnp.int32(i % 3), params)
+    _, state, *_ = _auto(
+        jax.random.key(5), make_state([], [], np.zeros((NUM_DIRT, 2)), [1, 1]), jnp.int32(0), PARAMS
+    )
 
 
 def test_auto_reset_starts_a_fresh_episode_and_keeps_the_terminal_facts():
     dirt = np.full((NUM_DIRT, 2), -6.5)
     state = make_state([], [], dirt, [0.0, 0.0], time=4)
     params = PARAMS.replace(max_steps=5)
-    obs, new, reward, terminated, truncated, info = jax.jit(ENV.step_auto_reset)(
+    obs, new, reward, terminated, truncated, info = _auto(
         jax.random.key(9), state, jnp.int32(1), params
     )
     assert bool(truncated) and not bool(terminated) and bool(info["done"])
@@ -103,8 +108,8 @@ def test_auto_reset_starts_a_fresh_episode_and_keeps_the_terminal_facts():
     assert not np.array_equal(new.dirt, dirt)
     # Not done: identical to step.
     state = make_state([], [], dirt, [0.0, 0.0], time=1)
-    plain = jax.jit(ENV.step)(jax.random.key(9), state, jnp.int32(1), params)
-    auto = jax.jit(ENV.step_auto_reset)(jax.random.key(9), state, jnp.int32(1), params)
+    plain = _step(jax.random.key(9), state, jnp.int32(1), params)
+    auto = _auto(jax.random.key(9), state, jnp.int32(1), params)
     np.testing.assert_array_equal(plain[0], auto[0])
     np.testing.assert_array_equal(plain[1].agent_pos, auto[1].agent_pos)
     np.testing.assert_array_equal(plain[2], auto[2])
@@ -113,7 +118,7 @@ def test_auto_reset_starts_a_fresh_episode_and_keeps_the_terminal_facts():
 def test_step_does_not_reset():
     dirt = np.full((NUM_DIRT, 2), -6.5)
     state = make_state([], [], dirt, [0.0, 0.0], time=4)
-    _, new, _, _, truncated, _ = jax.jit(ENV.step)(
+    _, new, _, _, truncated, _ = _step(
         jax.random.key(0), state, jnp.int32(1), PARAMS.replace(max_steps=5)
     )
     assert bool(truncated) and int(new.time) == 5

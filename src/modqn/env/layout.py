@@ -34,10 +34,20 @@ def uniform_from_bits(bits: jax.Array) -> jax.Array:
     return (bits >> 8).astype(jnp.float32) * (1.0 / (1 << 24))
 
 
-def _candidates(key: jax.Array, count: int, half: jax.Array) -> jax.Array:
-    """`count` points uniform in [-half, half)^2 -> [count, 2]."""
-    unit = uniform_from_bits(jax.random.bits(key, (count, 2)))
-    return (2.0 * unit - 1.0) * half
+def _draw(key: jax.Array, count: int) -> tuple[jax.Array, jax.Array]:
+    """`count` uniform floats in [0, 1) and a fresh key, from one random-bits call.
+
+    One threefry call per draw keeps both compile time and run time down; the next key is
+    taken from the same call's output.
+    """
+    words = jax.random.bits(key, (count + 2,))
+    return uniform_from_bits(words[:count]), jax.random.wrap_key_data(words[count:])
+
+
+def _candidates(key: jax.Array, count: int, half: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`count` points uniform in [-half, half)^2 -> ([count, 2], next key)."""
+    unit, key = _draw(key, 2 * count)
+    return (2.0 * unit.reshape(count, 2) - 1.0) * half, key
 
 
 def _assign(
@@ -75,8 +85,7 @@ def sample_free_points(
     its last candidate, inside a solid; the dynamics then push the agent out on its first step
     as far as the layout allows. points [N, 2], todo [N] bool -> [N, 2].
     """
-    key, subkey = jax.random.split(key)
-    candidates = _candidates(subkey, num_candidates, half)
+    candidates, key = _candidates(key, num_candidates, half)
     free = ~inside_any(candidates, solids, solid_mask)
     points, todo_left = _assign(points, todo, candidates, free)
     # Until placed, a point holds some candidate, so a hopeless layout still yields a point.
@@ -90,8 +99,7 @@ def sample_free_points(
 
     def body(carry):
         tries, points, todo_left, key = carry
-        key, subkey = jax.random.split(key)
-        candidates = _candidates(subkey, num_candidates, half)
+        candidates, key = _candidates(key, num_candidates, half)
         free = ~inside_any(candidates, solids, solid_mask)
         points, todo_left = _assign(points, todo_left, candidates, free)
         return tries + 1, points, todo_left, key
@@ -100,21 +108,28 @@ def sample_free_points(
     return points
 
 
+def _integers(unit: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """Integers uniform in [lo, hi] (both included) from uniform floats in [0, 1)."""
+    span = jnp.asarray(hi - lo + 1, jnp.float32)
+    return jnp.minimum(lo + jnp.floor(unit * span).astype(jnp.int32), hi)
+
+
 def _rectangles(
-    key: jax.Array,
-    slots: int,
+    unit: jax.Array,
     count_range: tuple[jax.Array, jax.Array],
     centre_max: jax.Array,
     half_range: tuple[jax.Array, jax.Array],
 ) -> tuple[jax.Array, jax.Array]:
-    """Up to `slots` axis-aligned rectangles ("World"): a count uniform in `count_range`,
-    integer centres uniform in [-centre_max, centre_max], integer half-extents uniform in
-    `half_range` (both ends included). Returns rects [slots, 4] float32, mask [slots] bool.
+    """Up to S axis-aligned rectangles ("World"): a count uniform in `count_range`, integer
+    centres uniform in [-centre_max, centre_max], integer half-extents uniform in
+    `half_range` (both ends included), from uniform floats unit [1 + 4 S].
+    Returns rects [S, 4] float32, mask [S] bool.
     """
-    key_count, key_centre, key_half = jax.random.split(key, 3)
-    count = jax.random.randint(key_count, (), count_range[0], count_range[1] + 1)
-    centres = jax.random.randint(key_centre, (slots, 2), -centre_max, centre_max + 1)
-    halves = jax.random.randint(key_half, (slots, 2), half_range[0], half_range[1] + 1)
+    slots = (unit.shape[0] - 1) // 4
+    count = _integers(unit[0], count_range[0], count_range[1])
+    shape = unit[1:].reshape(slots, 4)
+    centres = _integers(shape[:, :2], -centre_max, centre_max)
+    halves = _integers(shape[:, 2:], half_range[0], half_range[1])
     rects = jnp.concatenate([centres, halves], axis=-1).astype(jnp.float32)
     return rects, jnp.arange(slots) < count
 
@@ -126,17 +141,16 @@ def reset_layout(key: jax.Array, params: EnvParams, needed: jax.Array | bool = T
     discarded (the auto-reset computes a candidate reset every step); the layout is drawn
     all the same, so the result for `needed` True does not depend on it.
     """
-    key_obstacles, key_chargers, key_points = jax.random.split(key, 3)
+    unit, key_points = _draw(key, 2 + 4 * (MAX_OBSTACLES + MAX_CHARGERS))
+    split = 1 + 4 * MAX_OBSTACLES
     obstacles, obstacle_mask = _rectangles(
-        key_obstacles,
-        MAX_OBSTACLES,
+        unit[:split],
         (params.min_obstacles, params.max_obstacles),
         params.obstacle_centre_max,
         (params.obstacle_half_min, params.obstacle_half_max),
     )
     chargers, charger_mask = _rectangles(
-        key_chargers,
-        MAX_CHARGERS,
+        unit[split:],
         (params.min_chargers, params.max_chargers),
         params.obstacle_centre_max,
         (params.charger_half_min, params.charger_half_max),
