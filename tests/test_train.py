@@ -94,7 +94,7 @@ def test_vmapped_seeds_equal_separate_runs(trainer, chunk):
             jax.tree.leaves(jax.tree.map(lambda v, i=i: v[i], both.learner.params)),
             strict=True,
         ):
-            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)  # batched kernels
 
 
 def test_replay_keeps_every_objective_reward(trainer, chunk):

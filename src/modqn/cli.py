@@ -41,8 +41,6 @@ class TrainArgs:
     """Train MODQN-DV (`--variant dv`) or MODQN (`--variant nodv`); any config field can be set."""
 
     config: Annotated[Config, tyro.conf.arg(name="")]
-    preset: Literal["paper", "quick", "smoke"] = "quick"
-    """Starting point for every setting (applied before the flags below)."""
     variant: Literal["dv", "nodv"] = "dv"
     """dv: decision values on (MODQN-DV); nodv: every d_i = 1 (MODQN)."""
     seeds: int = 1
@@ -138,14 +136,13 @@ def _train(argv: list[str]) -> None:
     pre.add_argument("--preset", default="quick")
     known, _ = pre.parse_known_args(argv)
     base = Config.preset_named(known.preset)
-    args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(config=base, preset=known.preset))
+    args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(config=base))
     config = args.config.replace(
-        preset=args.preset,
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
     )
     from modqn.runner import train_run
 
-    out = args.resume or args.out or Path("runs") / f"{args.preset}-{args.variant}"
+    out = args.resume or args.out or Path("runs") / f"{config.preset}-{args.variant}"
     path = train_run(
         config,
         out,
@@ -249,10 +246,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"modqn: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     from modqn.checkpoint import RunError
+    from modqn.play import PlayError
 
     try:
         HANDLERS[command](rest)
-    except (ConfigError, RunError) as error:
+    except (ConfigError, RunError, PlayError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
     return 0

@@ -191,7 +191,7 @@ class TrainConfig:
         _require(
             self.train_period % self.num_envs == 0 or self.num_envs % self.train_period == 0,
             "train.num_envs",
-            f"{self.num_envs} must divide or be a multiple of train.train_period {self.train_period}",
+            f"{self.num_envs} must divide or be a multiple of train_period {self.train_period}",
         )
         _require(
             self.chunk_steps % self.num_envs == 0,
@@ -233,7 +233,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     preset: str = "custom"
-    """Name of the preset this config started from."""
+    """Preset every setting starts from (paper, quick, smoke), before the other flags."""
 
     @staticmethod
     def paper() -> Config:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import shutil
 import time
@@ -25,11 +26,23 @@ METRIC_COLUMNS = (
 )
 
 
-@functools.lru_cache(maxsize=8)
 def compiled_trainer(config: Config):
-    """Jitted, seed-vmapped `init` and `run_chunk`, shared by every run of the same config."""
+    """Jitted, seed-vmapped `init(keys)` and `run_chunk(states, t0)` for `config`.
+
+    The variant and the priorities are array inputs, so configs that differ only in them
+    (MODQN-DV and MODQN, say) share one compilation.
+    """
+    shared_train = dataclasses.replace(config.train, decision_values=True, priorities=(1, 1, 1))
+    init, run_chunk = _compiled(config.replace(train=shared_train))
+    use_dv = jnp.asarray(config.train.decision_values)
+    priorities = jnp.asarray(config.train.priorities, jnp.float32)
+    return (lambda keys: init(keys, use_dv, priorities)), run_chunk
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(config: Config):
     trainer = make_train(config)
-    init = jax.jit(jax.vmap(trainer.init))
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
     run_chunk = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)), donate_argnums=0)
     return init, run_chunk
 
@@ -77,8 +90,6 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
 
 
 def _differs_beyond_length(old: Config, new: Config) -> bool:
-    import dataclasses
-
     return dataclasses.replace(old.train, total_steps=new.train.total_steps) != new.train
 
 

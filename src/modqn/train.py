@@ -1,4 +1,4 @@
-"""The MODQN(-DV) training loop: `make_train(config) -> train(key)`, jitted and vmappable over seeds.
+"""The MODQN(-DV) training loop: `make_train(config) -> train(key)`, jitted, vmappable over seeds.
 
 The loop is the paper's algorithm (section "Learning"): act with the scalarised, decision-value
 and priority-weighted Q-vector, store the transition with every objective's reward, and every
@@ -22,7 +22,7 @@ from flax import struct
 from modqn import replay as replay_lib
 from modqn.config import Config
 from modqn.env import Cleaner, EnvState
-from modqn.learner import LearnerState, make_learner, update_target
+from modqn.learner import LearnerState, init_learner, make_update, update_target
 from modqn.networks import make_network
 from modqn.scalarization import select_action
 
@@ -39,6 +39,8 @@ class TrainState:
     episode_return: jax.Array  # [N, O] running per-objective return
     episode_length: jax.Array  # [N]
     episode_d_sum: jax.Array  # [N, O] running sum of scaled decision values
+    use_decision_values: jax.Array  # [] bool: MODQN-DV (True) or MODQN (False)
+    priorities: jax.Array  # [O] priorities p_i used when acting
 
 
 class StepMetrics(NamedTuple):
@@ -60,7 +62,7 @@ def linear_epsilon(config: Config, t: jax.Array) -> jax.Array:
 class Trainer(NamedTuple):
     """The jittable pieces of a training run (all per seed; vmap them over seeds)."""
 
-    init: Callable[[jax.Array], TrainState]
+    init: Callable[..., TrainState]
     run_chunk: Callable[[TrainState, jax.Array], tuple[TrainState, StepMetrics]]
     train: Callable[[jax.Array], tuple[TrainState, StepMetrics]]
     iterations_per_chunk: int
@@ -77,24 +79,27 @@ def make_train(config: Config) -> Trainer:
     env = Cleaner()
     env_params = config.env.to_params()
     network = make_network(config.network)
-    learner = make_learner(config, network)
+    update = make_update(config, network)
     n = tc.num_envs
     updates_per_iteration = max(1, n // tc.train_period)
-    use_dv = jnp.asarray(tc.decision_values)
-    priorities = jnp.asarray(tc.priorities, jnp.float32)
     if tc.chunk_steps % n:
         raise ValueError(f"train.chunk_steps {tc.chunk_steps} must be a multiple of num_envs {n}")
     iterations_per_chunk = tc.chunk_steps // n
     num_chunks = -(-tc.total_steps // tc.chunk_steps)
 
-    def init(key: jax.Array) -> TrainState:
+    def init(key: jax.Array, use_decision_values=None, priorities=None) -> TrainState:
+        """A fresh state. The variant and the priorities are arrays in the state (defaults from
+        the config), so both variants and any priorities share one compiled program."""
+        if use_decision_values is None:
+            use_decision_values = tc.decision_values
+        if priorities is None:
+            priorities = tc.priorities
         key, net_key, env_key = jax.random.split(key, 3)
-        params = network.init(net_key)
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
             jax.random.split(env_key, n), env_params
         )
         return TrainState(
-            learner=learner.init(params),
+            learner=init_learner(config, network, net_key),
             replay=replay_lib.init(tc.replay_size, obs.shape[1:], network.num_objectives),
             env_state=env_state,
             obs=obs,
@@ -102,6 +107,8 @@ def make_train(config: Config) -> Trainer:
             episode_return=jnp.zeros((n, network.num_objectives), jnp.float32),
             episode_length=jnp.zeros((n,), jnp.int32),
             episode_d_sum=jnp.zeros((n, network.num_objectives), jnp.float32),
+            use_decision_values=jnp.asarray(use_decision_values, jnp.bool_),
+            priorities=jnp.asarray(priorities, jnp.float32),
         )
 
     def act(state: TrainState, key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -112,9 +119,9 @@ def make_train(config: Config) -> Trainer:
             keys,
             out.q,
             out.scaled_decision_value,
-            priorities,
+            state.priorities,
             linear_epsilon(config, t),
-            use_dv,
+            state.use_decision_values,
             tc.mu_scale,
             tc.exploration,
         )
@@ -130,9 +137,9 @@ def make_train(config: Config) -> Trainer:
             state.replay,
             replay_lib.Transition(
                 obs_tm1=state.obs,
-                a_tm1=actions,
-                r_t=reward,
-                terminated_t=terminated,
+                action=actions,
+                reward=reward,
+                terminated=terminated,
                 obs_t=next_obs,
             ),
         )
@@ -171,7 +178,7 @@ def make_train(config: Config) -> Trainer:
 
         def one_update(i, learner_state):
             batch = replay_lib.sample(state.replay, jax.random.fold_in(key, i), tc.batch_size)
-            learner_state, _ = learner.update(learner_state, batch)
+            learner_state, _ = update(learner_state, batch)
             return learner_state
 
         learner_state = jax.lax.fori_loop(0, updates_per_iteration, one_update, state.learner)

@@ -17,7 +17,7 @@ DIRT_RADIUS = 0.3
 CONTACT_SKIN = 0.01  # contact while centre-to-rectangle distance <= radius + skin
 REST_DISTANCE = 0.505  # the agent comes to rest with its centre this far from a face
 
-# Actions: 0 turns clockwise (right on the y-up map), 1 keeps the heading, 2 turns counter-clockwise.
+# Actions: 0 turns clockwise (right on the y-up map), 1 keeps the heading, 2 turns left.
 NUM_ACTIONS = 3
 NUM_OBJECTIVES = 3
 OBJECTIVE_NAMES = ("collision_avoidance", "cleaning", "recharging")

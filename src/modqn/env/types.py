@@ -9,7 +9,7 @@ from flax import struct
 
 @struct.dataclass
 class EnvParams:
-    """Tunable rules of Cleaner; defaults follow ../specs/cleaner.md (reference where the paper differs)."""
+    """Rules of Cleaner; defaults follow the spec (the reference where the paper differs)."""
 
     max_steps: int = 2000
     """Episode truncation length."""
@@ -29,7 +29,7 @@ class EnvParams:
     """The recharging reward is -1 on every step with energy at or below this."""
     min_obstacles: int = 1
     max_obstacles: int = 5
-    """Obstacle count drawn uniformly from [min_obstacles, max_obstacles] (at most MAX_OBSTACLES)."""
+    """Obstacle count drawn uniformly from [min_obstacles, max_obstacles] (<= MAX_OBSTACLES)."""
     min_chargers: int = 1
     max_chargers: int = 2
     """Charger count range: the reference's 1..2 (paper text: 1..3; at most MAX_CHARGERS)."""

@@ -1,0 +1,49 @@
+"""The modqn command line end to end on the smoke preset, and its refusals."""
+
+import json
+
+import pytest
+
+from modqn.cli import main, parse_priorities
+from modqn.config import ConfigError
+
+
+def test_parse_priorities():
+    assert parse_priorities("0.5,0.3,0.2") == (0.5, 0.3, 0.2)
+    assert parse_priorities("1 0 0") == (1.0, 0.0, 0.0)
+    assert parse_priorities(None) is None
+    with pytest.raises(ConfigError, match="expected 3"):
+        parse_priorities("1,1")
+    with pytest.raises(ConfigError, match="non-negative"):
+        parse_priorities("1,-1,1")
+    with pytest.raises(ConfigError, match="numbers"):
+        parse_priorities("a,b,c")
+
+
+def test_train_smoke_then_refuse_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--preset", "smoke", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "complete" and info["variant"] == "dv"
+    config = json.loads((out / "config.json").read_text())
+    assert config["preset"] == "smoke" and config["train"]["total_steps"] == 400
+    before = (out / "metrics.csv").read_text()
+    assert main(argv) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert (out / "metrics.csv").read_text() == before
+
+
+def test_bad_flag_fails_before_any_work(tmp_path):
+    out = tmp_path / "bad"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--preset", "smoke", "--out", str(out), "--train.learning-rate", "-1"])
+    assert exit_info.value.code != 0
+    assert not out.exists()
+
+
+def test_unknown_command_and_help(capsys):
+    assert main(["fly"]) == 2
+    assert "unknown command" in capsys.readouterr().err
+    assert main(["--help"]) == 0
+    assert "reproduce" in capsys.readouterr().out
