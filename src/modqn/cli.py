@@ -211,13 +211,11 @@ def _bench(argv: list[str]) -> None:
     if args.what == "env":
         from modqn.bench.env_bench import run_env_bench
 
-        result = run_env_bench(json=args.json)
+        run_env_bench(json=args.json)
     else:
         from modqn.bench.train_bench import run_train_bench
 
-        result = run_train_bench(padding=args.padding, json=args.json)
-    if args.json:
-        print(json.dumps(result))
+        run_train_bench(padding=args.padding, json=args.json)
 
 
 HANDLERS = {

@@ -93,6 +93,23 @@ def _seeds_ms(config: Config, num_seeds: int, repeats: int) -> float:
     return _time_ms(lambda: update(states, batches), repeats)
 
 
+def loop_steps_per_s(config: Config, steps: int = 500) -> float:
+    """Whole-loop environment steps per second of one seed (acting, env, replay, updates),
+    past the warm-up so that every `train_period` steps include a gradient update."""
+    from modqn.train import make_train
+
+    train = dataclasses.replace(
+        config.train, learning_starts=0, chunk_steps=steps, total_steps=steps, replay_size=steps
+    )
+    trainer = make_train(config.replace(train=train))
+    run_chunk = jax.jit(trainer.run_chunk)
+    state, _ = run_chunk(trainer.init(jax.random.PRNGKey(0)), jnp.int32(0))  # compile, fill
+    jax.block_until_ready(state)
+    start = time.perf_counter()
+    jax.block_until_ready(run_chunk(state, jnp.int32(steps)))
+    return steps / (time.perf_counter() - start)
+
+
 def run_train_bench(
     padding: str = "VALID",
     seeds: tuple[int, ...] = (1, 2, 4),
@@ -138,6 +155,7 @@ def run_train_bench(
         "layouts_ms_per_update": layouts,
         "acting_ms": _acting_ms(base, repeats),
         "seeds_ms_per_seed": per_seed,
+        "loop_env_steps_per_s": loop_steps_per_s(base),
     }
     if json:
         print(json_module.dumps(result))
