@@ -22,6 +22,7 @@ from modqn.env import Cleaner
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES
 from modqn.networks import make_network
 from modqn.scalarization import q_sigma
+from modqn.tree import where_leading
 
 Params = Any
 
@@ -100,15 +101,6 @@ def greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objecti
     return actions, d_full
 
 
-def _where(mask, new, old):
-    """Per-episode select on a batch of pytrees: new where mask [B] else old."""
-
-    def pick(a, b):
-        return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
-
-    return jax.tree.map(pick, new, old)
-
-
 def _play_batch(
     net,
     env,
@@ -149,8 +141,8 @@ def _play_batch(
         returns = c.returns + jnp.where(live[:, None], reward, 0.0)
         done = c.done | terminated | truncated | (c.t + 1 >= max_steps)
         return _Carry(
-            _where(live, state, c.state),
-            _where(live, obs, c.obs),
+            where_leading(live, state, c.state),
+            where_leading(live, obs, c.obs),
             done,
             returns,
             c.length + live.astype(jnp.int32),

@@ -68,12 +68,7 @@ def plot_training_curves(runs: dict[str, list[Path]], out: Path, smoothing: int 
     ax.set_title("Training: sum of rewards of all objectives per episode")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def plot_decision_values(trace, out: Path, title: str | None = None) -> Path:
@@ -102,6 +97,10 @@ def plot_decision_values(trace, out: Path, title: str | None = None) -> Path:
     axes[-1].set_xlabel("step")
     p = ", ".join(f"{x:g}" for x in np.asarray(trace.priorities))
     fig.suptitle(title or f"Scaled decision values along one evaluation episode (p = {p})")
+    return _save(fig, out)
+
+
+def _save(fig, out: Path) -> Path:
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

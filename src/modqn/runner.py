@@ -17,6 +17,7 @@ from modqn import checkpoint as ckpt
 from modqn.config import Config, ConfigError
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.train import StepMetrics, make_train, seed_keys
+from modqn.tree import where_leading
 
 METRIC_COLUMNS = (
     ["seed", "episode", "env_step"]
@@ -143,13 +144,6 @@ def select_best(recent: list[list[float]], best_score: list[float], window: int)
     return np.array(take), scores
 
 
-def _where_seed(take: np.ndarray, new, old):
-    """Per seed, `new` where `take` else `old` (leading seed axis on every leaf)."""
-    return jax.tree.map(
-        lambda a, b: jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old
-    )
-
-
 def _recent_totals(rows: list[dict], seeds: list[int], window: int) -> list[list[float]]:
     return [[float(r["total"]) for r in rows if int(r["seed"]) == s][-window:] for s in seeds]
 
@@ -214,7 +208,7 @@ def train_run(
             take, best_score = select_best(
                 _recent_totals(rows, seed_ids, tc.best_window), best_score, tc.best_window
             )
-            best_params = _where_seed(take, state.learner.params, best_params)
+            best_params = where_leading(jnp.asarray(take), state.learner.params, best_params)
             meta = {"step": step, "best_score": best_score, "episodes": counts}
             store.save(step, state, state.learner.params, best_params, meta)
             info["steps_done"] = step

@@ -25,6 +25,7 @@ from modqn.env import Cleaner, EnvState
 from modqn.learner import LearnerState, init_learner, make_update, update_target
 from modqn.networks import make_network
 from modqn.scalarization import select_action
+from modqn.tree import where_leading
 
 
 @struct.dataclass
@@ -157,12 +158,8 @@ def make_train(config: Config) -> Trainer:
             jax.random.split(reset_key, n), env_params
         )
         keep = ~done
-        env_state = jax.tree.map(
-            lambda old, new: jnp.where(keep.reshape((n,) + (1,) * (old.ndim - 1)), old, new),
-            env_state,
-            reset_state,
-        )
-        obs = jnp.where(keep[:, None, None, None], next_obs, reset_obs)
+        env_state = where_leading(keep, env_state, reset_state)
+        obs = where_leading(keep, next_obs, reset_obs)
         state = state.replace(
             replay=replay,
             env_state=env_state,
