@@ -257,6 +257,25 @@ def evaluate(
     return EvalResult(np.stack(returns), np.stack(lengths), sets)
 
 
+def random_baseline(
+    network_config: NetworkConfig, episodes: int, eval_seed: int, max_steps: int, env_params=None
+) -> EvalResult:
+    """A uniformly random policy on the same shared layouts: every priority 0 switches every
+    module off, so only the random tie-breaker mu chooses (no network runs)."""
+    params = jax.vmap(make_network(network_config).init)(jax.random.split(jax.random.key(0), 1))
+    return evaluate(
+        [params],
+        network_config,
+        [(0.0, 0.0, 0.0)],
+        episodes,
+        eval_seed,
+        max_steps,
+        [False],
+        1.0,
+        env_params,
+    )
+
+
 def _trace_episode(
     net,
     env,

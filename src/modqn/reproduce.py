@@ -57,6 +57,39 @@ def train_variants(config: Config, seeds: int, out: Path, progress: bool) -> dic
     return paths
 
 
+def random_policy_returns(config: Config, episodes: int) -> np.ndarray:
+    """Mean per-episode (ca, fc, rg, total) of a uniformly random policy on the same layouts."""
+    from modqn.evaluation import random_baseline
+
+    result = random_baseline(
+        config.network, episodes, config.eval.seed, config.eval.max_steps, config.env.to_params()
+    )
+    means = result.returns[0, 0, 0].mean(axis=0)
+    return np.append(means, means.sum())
+
+
+def beats_random(ours: dict[str, Table], random: np.ndarray) -> dict[str, dict[str, bool]]:
+    """Per variant and objective: is the (1, 1, 1) row's mean return above the random policy's?"""
+    return {
+        v: {o: bool(t.sums[0, i] > random[i]) for i, o in enumerate((*OBJECTIVE_SHORT, "total"))}
+        for v, t in ours.items()
+    }
+
+
+def random_markdown(ours: dict[str, Table], random: np.ndarray, verdict: dict) -> str:
+    header = "| policy (p = 1, 1, 1) | ca | fc | rg | total |\n|---|---|---|---|---|\n"
+    rows = ["| uniformly random | " + " | ".join(f"{x:.1f}" for x in random) + " |"]
+    for v, t in ours.items():
+        cells = [
+            f"{x:.1f}{'' if verdict[v][o] else ' (not better)'}"
+            for x, o in zip(t.sums[0], (*OBJECTIVE_SHORT, "total"), strict=True)
+        ]
+        rows.append(f"| {VARIANTS[v]} | " + " | ".join(cells) + " |")
+    return (
+        "## Against a uniformly random policy (same layouts)\n\n" + header + "\n".join(rows) + "\n"
+    )
+
+
 def _jsonable(table: Table, other: Table) -> dict:
     return {
         "sums": table.sums.round(4).tolist(),
@@ -123,6 +156,7 @@ def reproduce(
     runs = {v: load_run(p, which="best") for v, p in paths.items()}
     sets = np.array(PAPER_PRIORITY_SETS, dtype=np.float64)
     results = dict(zip(runs, evaluate_loaded(list(runs.values()), sets, episodes), strict=True))
+    random = random_policy_returns(config, int(results["dv"].returns.shape[3]))
     evaluated = time.perf_counter()
     per_model = {v: r.returns[0].mean(axis=2) for v, r in results.items()}  # [S, P, O]
     ours = {v: make_table(VARIANTS[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
@@ -130,6 +164,9 @@ def reproduce(
         v: Table(f"paper {VARIANTS[v]}", paper_priority_sets(), paper_sums(v)) for v in VARIANTS
     }
     counts = write_reports(out, ours, paper)
+    versus_random = beats_random(ours, random)
+    with open(out / "tables.md", "a") as f:
+        f.write("\n" + random_markdown(ours, random, versus_random))
     morl = {
         "ours": morl_summary({v: t.sums[:, :3] for v, t in ours.items()}, sets),
         "paper_numbers": morl_summary({v: t.sums[:, :3] for v, t in paper.items()}, sets),
@@ -154,6 +191,8 @@ def reproduce(
         "summary": {v: summarise(r.returns[0], sets) for v, r in results.items()},
         "paper": {v: _jsonable(paper[v], paper[o]) for v, o in (("dv", "nodv"), ("nodv", "dv"))},
         "headline_counts": counts,
+        "random_policy": dict(zip((*OBJECTIVE_SHORT, "total"), random.tolist(), strict=True)),
+        "beats_random_at_baseline_priorities": versus_random,
         "morl": morl,
         "seconds": {
             "train": round(trained - started, 1),

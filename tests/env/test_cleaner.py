@@ -122,3 +122,25 @@ def test_step_does_not_reset():
         jax.random.key(0), state, jnp.int32(1), PARAMS.replace(max_steps=5)
     )
     assert bool(truncated) and int(new.time) == 5
+
+
+def test_batch_auto_reset_equals_vmapped_auto_reset():
+    """Many episodes ending in the same step (more than one pass of reset slots)."""
+    batch = 300  # two reset slots per pass
+    keys = jax.random.split(jax.random.key(3), batch)
+    _, states = jax.vmap(ENV.reset, in_axes=(0, None))(keys, PARAMS)
+    states = states.replace(energy=jnp.linspace(1e-3, 0.01, batch).astype(jnp.float32))
+    per_env = jax.jit(jax.vmap(ENV.step_auto_reset, in_axes=(0, 0, 0, None)))
+    batched = jax.jit(ENV.step_batch_auto_reset)
+    a, b = states, states
+    ended = 0
+    for t in range(12):
+        step_keys = jax.random.split(jax.random.key(100 + t), batch)
+        actions = jnp.full((batch,), t % 3, jnp.int32)
+        out_a = per_env(step_keys, a, actions, PARAMS)
+        out_b = batched(step_keys, b, actions, PARAMS)
+        a, b = out_a[1], out_b[1]
+        ended += int(out_a[3].sum())
+        for x, y in zip(jax.tree.leaves(out_a), jax.tree.leaves(out_b), strict=True):
+            np.testing.assert_array_equal(x, y)
+    assert ended >= batch // 2

@@ -39,7 +39,7 @@ def make_batched_rollout(env: Cleaner, params: EnvParams, num_envs: int, steps: 
     rate of a long run, about once per 1000 steps per env, from the first step on.
     """
     reset = jax.vmap(env.reset, in_axes=(0, None))
-    step = jax.vmap(env.step_auto_reset, in_axes=(0, 0, 0, None))
+    step = env.step_batch_auto_reset  # resets only the environments that ended
 
     def rollout(key: jax.Array):
         key, reset_key, energy_key = jax.random.split(key, 3)
@@ -134,7 +134,8 @@ def run_env_bench(
 ) -> dict:
     """Measure Cleaner's speed with observations rendered; return (and print) the figures.
 
-    Batched: `jit(vmap(step_auto_reset))` inside a `lax.scan` of `steps` steps with random
+    Batched: `jit(step_batch_auto_reset)` (equal to `vmap(step_auto_reset)`) inside a
+    `lax.scan` of `steps` steps with random
     actions and resets, for each of `batch_sizes` in increasing order; past 1024 envs it stops
     once a larger batch gains less than 10%, and skips a batch whose one rollout would take
     over `max_seconds` at the best rate so far. Gymnasium: one `cleaner-v0` from Python.

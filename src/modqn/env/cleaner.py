@@ -87,3 +87,57 @@ class Cleaner:
             facts.truncated,
             info,
         )
+
+    def step_batch_auto_reset(
+        self, keys: jax.Array, states: EnvState, actions: jax.Array, params: EnvParams
+    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
+        """`vmap(step_auto_reset)` for a batch [B] of environments, computing resets only for
+        the environments whose episode ended: the same numbers, at a fraction of the cost.
+
+        Call it on the batch (do not vmap it). Ended environments are reset up to
+        `reset_slots(B)` at a time inside a `lax.while_loop` that runs only while some are
+        pending, so a step with no episode end does no reset work at all. Each environment
+        draws its reset from the same key as in `step_auto_reset`, so results are identical.
+        """
+        batch = keys.shape[0]
+        split = jax.vmap(jax.random.split)(keys)
+        next_states, facts = jax.vmap(transition, in_axes=(0, 0, 0, None))(
+            split[:, 0], states, actions, params
+        )
+        done = facts.terminated | facts.truncated
+        slots = reset_slots(batch)
+
+        def reset_pending(carry):
+            selected, pending = carry
+            index = jnp.argsort(~pending, stable=True)[:slots]  # pending environments first
+            take = pending[index]
+            fresh = jax.vmap(reset_layout, in_axes=(0, None, 0))(split[index, 1], params, take)
+            current = jax.tree.map(lambda x: x[index], selected)
+            chosen = jax.tree.map(
+                lambda new, old: jnp.where(
+                    take.reshape(take.shape + (1,) * (new.ndim - 1)), new, old
+                ),
+                fresh,
+                current,
+            )
+            selected = jax.tree.map(lambda x, c: x.at[index].set(c), selected, chosen)
+            return selected, pending.at[index].set(False)
+
+        selected, _ = jax.lax.while_loop(
+            lambda carry: jnp.any(carry[1]), reset_pending, (next_states, done)
+        )
+        info = {"collected": facts.collected, "done": done, "final_state": next_states}
+        return (
+            jax.vmap(render_observation)(selected),
+            selected,
+            facts.reward,
+            facts.terminated,
+            facts.truncated,
+            info,
+        )
+
+
+def reset_slots(batch: int) -> int:
+    """Resets computed per pass of `step_batch_auto_reset`: about one per 256 environments
+    (episodes last hundreds of steps, so more than that rarely end in the same step)."""
+    return max(1, min(batch, -(-batch // 256)))
