@@ -136,3 +136,25 @@ def test_bad_inputs_are_named(models):
         swap_modules({"trunk": {}, "heads": ()}, {0: a[0]})
     with pytest.raises(ConfigError, match="shapes differ"):
         swap_modules(a, {0: jax.tree.map(lambda x: x[0], a[0])})
+
+
+def test_random_baseline_plays_uniform_actions_on_the_shared_layouts():
+    from modqn.evaluation import random_baseline
+
+    result = random_baseline(CONFIG.network, EPISODES, SEED, STEPS)
+    assert result.returns.shape == (1, 1, 1, EPISODES, 3)
+    assert np.all(result.lengths == STEPS)
+    again = random_baseline(CONFIG.network, EPISODES, SEED, STEPS)
+    np.testing.assert_array_equal(result.returns, again.returns)
+    trace = trace_episode(
+        jax.tree.map(lambda x: x[0], seeds_params(0)),
+        CONFIG.network,
+        (0.0, 0.0, 0.0),
+        0,
+        SEED,
+        300,
+        False,
+        1.0,
+    )
+    counts = np.bincount(np.asarray(trace.actions), minlength=3) / len(trace.actions)
+    assert np.all(np.abs(counts - 1 / 3) < 0.1), counts
