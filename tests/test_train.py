@@ -71,24 +71,28 @@ def test_no_update_before_learning_starts(trainer, chunk):
     assert int(after.replay.size) == 8
 
 
-def test_same_seed_same_params_different_seeds_differ(trainer):
-    train = jax.jit(jax.vmap(trainer.train))
+@pytest.fixture(scope="module")
+def vmapped_train(trainer):
+    return jax.jit(jax.vmap(trainer.train))
+
+
+def test_same_seed_same_params_different_seeds_differ(trainer, vmapped_train):
     keys = seed_keys(0, 2)
-    final, metrics = train(keys)
-    again, _ = train(keys)
+    final, metrics = vmapped_train(keys)
+    again, _ = vmapped_train(keys)
     assert _same(final.learner.params, again.learner.params)
     a, b = (jax.tree.map(lambda x, i=i: x[i], final.learner.params) for i in range(2))
     assert not _same(a, b)
     assert metrics.done.shape == (2, trainer.num_chunks, trainer.iterations_per_chunk, 1)
 
 
-def test_vmapped_seeds_equal_separate_runs(trainer, chunk):
+def test_vmapped_seeds_equal_separate_runs(trainer, chunk, vmapped_train):
     keys = seed_keys(3, 2)
-    vmapped = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
-    states = jax.vmap(trainer.init)(keys)
-    both, _ = vmapped(states, jnp.int32(0))
+    both, _ = vmapped_train(keys)
     for i in range(2):
-        alone, _ = chunk(trainer.init(keys[i]), jnp.int32(0))
+        alone = trainer.init(keys[i])
+        for c in range(trainer.num_chunks):
+            alone, _ = chunk(alone, jnp.int32(c * CONFIG.train.chunk_steps))
         for x, y in zip(
             jax.tree.leaves(alone.learner.params),
             jax.tree.leaves(jax.tree.map(lambda v, i=i: v[i], both.learner.params)),
