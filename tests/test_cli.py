@@ -47,3 +47,13 @@ def test_unknown_command_and_help(capsys):
     assert "unknown command" in capsys.readouterr().err
     assert main(["--help"]) == 0
     assert "reproduce" in capsys.readouterr().out
+
+
+def test_resume_continues_with_the_runs_own_settings(tmp_path):
+    out = tmp_path / "run"
+    common = ["--preset", "smoke", "--no-progress", "--train.total-steps", "200"]
+    assert main(["train", *common, "--out", str(out)]) == 0
+    assert json.loads((out / "run.json").read_text())["steps_done"] == 200
+    assert main(["train", "--resume", str(out), "--train.total-steps", "400", "--no-progress"]) == 0
+    info = json.loads((out / "run.json").read_text())
+    assert info["steps_done"] == 400 and info["status"] == "complete"

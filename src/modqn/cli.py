@@ -133,9 +133,16 @@ class BenchArgs:
 
 def _train(argv: list[str]) -> None:
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--preset", default="quick")
+    pre.add_argument("--preset", default=None)
+    pre.add_argument("--resume", type=Path, default=None)
     known, _ = pre.parse_known_args(argv)
-    base = Config.preset_named(known.preset)
+    if known.resume is not None and known.preset is None:
+        from modqn.checkpoint import read_config, read_run_info
+
+        read_run_info(known.resume)
+        base = read_config(known.resume)  # resume with the run's own settings
+    else:
+        base = Config.preset_named(known.preset or "quick")
     args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(config=base))
     config = args.config.replace(
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
