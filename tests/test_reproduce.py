@@ -7,9 +7,9 @@ import pytest
 
 from modqn.checkpoint import RunError
 from modqn.config import ConfigError
-from modqn.evaluation import evaluate_runs
 from modqn.plots import read_metrics
 from modqn.reproduce import reproduce
+from modqn.results import evaluate_runs
 
 
 @pytest.fixture(scope="module")
@@ -79,3 +79,28 @@ def test_evaluate_runs_bad_inputs(reproduced, tmp_path):
         evaluate_runs([tmp_path / "foreign"])
     with pytest.raises(ConfigError, match="unknown 'tables'"):
         evaluate_runs(run, priority_sets="tables")
+
+
+def test_module_swap_takes_the_other_runs_module(reproduced):
+    import jax
+
+    from modqn.checkpoint import load_run
+    from modqn.results import with_swapped_modules
+
+    dv, nodv = load_run(reproduced / "dv"), load_run(reproduced / "nodv")
+    swapped = with_swapped_modules(dv, {"fc": reproduced / "nodv"})
+    same = lambda a, b: all(
+        np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+    assert same(swapped.params[1], nodv.params[1]) and not same(swapped.params[1], dv.params[1])
+    assert same(swapped.params[0], dv.params[0]) and same(swapped.params[2], dv.params[2])
+    with pytest.raises(ConfigError, match="unknown objective"):
+        with_swapped_modules(dv, {"xx": reproduced / "nodv"})
+    out = evaluate_runs(
+        [reproduced / "dv"],
+        priorities=(1, 1, 1),
+        episodes=2,
+        json=True,
+        swaps={"fc": reproduced / "nodv"},
+    )
+    assert out["variants"]["dv"][0]["priorities"] == [1.0, 1.0, 1.0]

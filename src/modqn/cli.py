@@ -36,6 +36,17 @@ def parse_priorities(text: str | None) -> tuple[float, ...] | None:
     return check_priorities(values, "--priorities")
 
 
+def parse_swaps(items: tuple[str, ...]) -> dict[str, Path]:
+    """('fc=runs/other', ...) -> {'fc': Path('runs/other')}."""
+    swaps = {}
+    for item in items:
+        objective, sep, path = item.partition("=")
+        if not sep or not path:
+            raise ConfigError(f"--swap: expected OBJECTIVE=RUN_DIR, got {item!r}")
+        swaps[objective.strip()] = Path(path)
+    return swaps
+
+
 @dataclass
 class TrainArgs:
     """Train MODQN-DV (`--variant dv`) or MODQN (`--variant nodv`); any config field can be set."""
@@ -71,6 +82,8 @@ class EvaluateArgs:
     """Episodes per model and priority set (default: the run's eval.episodes)."""
     which: Literal["best", "last"] = "best"
     """Evaluate the best (model selection) or the last checkpoint."""
+    swap: tuple[str, ...] = ()
+    """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's cleaning module is used."""
     json: bool = False
     """Print one JSON object instead of tables."""
 
@@ -164,7 +177,7 @@ def _train(argv: list[str]) -> None:
 
 def _evaluate(argv: list[str]) -> None:
     args = tyro.cli(EvaluateArgs, args=argv)
-    from modqn.evaluation import evaluate_runs
+    from modqn.results import evaluate_runs
 
     priorities = parse_priorities(args.priorities)
     result = evaluate_runs(
@@ -174,6 +187,7 @@ def _evaluate(argv: list[str]) -> None:
         episodes=args.episodes,
         json=args.json,
         which=args.which,
+        swaps=parse_swaps(args.swap),
     )
     if args.json:
         print(json.dumps(result, indent=2))

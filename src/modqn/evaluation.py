@@ -380,17 +380,3 @@ def swap_modules(params: Params, replacements: dict[int, Params]) -> Params:
                 )
         modules[index] = new
     return tuple(modules)
-
-
-def evaluate_runs(
-    run_dirs,
-    priorities=None,
-    priority_sets="paper",
-    episodes=None,
-    json: bool = False,
-    which: str = "best",
-) -> dict:
-    """Evaluate run folders and print or return the summary (see `modqn.results`)."""
-    from modqn.results import evaluate_runs as _evaluate_runs
-
-    return _evaluate_runs(run_dirs, priorities, priority_sets, episodes, json, which)

@@ -86,6 +86,28 @@ def print_summary(title: str, rows: list[dict]) -> None:
     Console().print(table)
 
 
+def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best"):
+    """`run` with some objective modules taken from other runs: {"fc": other_run_dir, ...}."""
+    import dataclasses
+
+    from modqn.checkpoint import load_run
+    from modqn.env.constants import OBJECTIVE_SHORT
+    from modqn.evaluation import swap_modules
+
+    replacements = {}
+    for objective, other_dir in swaps.items():
+        if objective not in OBJECTIVE_SHORT:
+            raise ConfigError(
+                f"--swap: unknown objective {objective!r}, use one of {OBJECTIVE_SHORT}"
+            )
+        other = load_run(Path(other_dir), which=which)
+        index = OBJECTIVE_SHORT.index(objective)
+        replacements[index] = other.params[index] if isinstance(other.params, tuple) else None
+        if replacements[index] is None:
+            raise ConfigError(f"--swap {objective}: {other_dir} uses a shared trunk (no modules)")
+    return dataclasses.replace(run, params=swap_modules(run.params, replacements))
+
+
 def evaluate_runs(
     run_dirs: Sequence[Path | str],
     priorities: Sequence[float] | None = None,
@@ -93,8 +115,12 @@ def evaluate_runs(
     episodes: int | None = None,
     json: bool = False,
     which: str = "best",
+    swaps: dict[str, Path | str] | None = None,
 ) -> dict:
     """Evaluate run folders; prints tables per variant (unless `json`) and returns them all.
+
+    `swaps` maps an objective (ca, fc, rg) to another run folder whose module for that
+    objective replaces every evaluated run's own (modules are independent networks).
 
     The dict: {"episodes", "eval_seed", "max_steps", "runs": [{path, variant, seeds}],
     "variants": {variant: [rows]}} with rows as in `summarise` (spread = std over the
@@ -108,6 +134,8 @@ def evaluate_runs(
     if not run_dirs:
         raise ConfigError("runs: give at least one run folder")
     runs = [load_run(Path(d), which=which) for d in run_dirs]
+    if swaps:
+        runs = [with_swapped_modules(run, swaps, which) for run in runs]
     results = evaluate_loaded(runs, sets, episodes)
     variants: dict[str, list[np.ndarray]] = {}
     for run, result in zip(runs, results, strict=True):
