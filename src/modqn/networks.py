@@ -21,10 +21,10 @@ Params = Any
 # The paper's convolutional stack (the baselines defaults): (features, kernel, stride).
 CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
 
-# Chosen by measurement (src/modqn/bench/train_bench.py); backends not listed use "flax".
-# On XLA CPU the im2col convolution's weight gradient is a plain matmul, while the native
-# convolution's weight gradient runs many times slower than its forward pass.
-_AUTO_CONV = {"cpu": "im2col"}
+# Chosen by measurement (`modqn bench train`, docs/performance.md); others use "flax".
+# On XLA CPU with VALID padding the im2col convolution's weight gradient is a plain matmul
+# and wins (9.5 vs 15.2 ms per update); with SAME padding flax's Conv wins (34 vs 51 ms).
+_AUTO_CONV = {("cpu", "VALID"): "im2col", ("cpu", "SAME"): "flax"}
 _AUTO_LAYOUT = {"cpu": "unrolled"}
 
 
@@ -251,7 +251,7 @@ def make_network(
         layout = _AUTO_LAYOUT.get(backend, "unrolled")
     conv = network_config.conv
     if conv == "auto":
-        conv = _AUTO_CONV.get(backend, "flax")
+        conv = _AUTO_CONV.get((backend, network_config.padding), "flax")
     return Network(network_config, num_objectives, num_actions, layout, conv)
 
 
