@@ -12,6 +12,7 @@ from modqn.env.dynamics import transition
 from modqn.env.layout import reset_layout, reset_state
 from modqn.env.observation import render_observation
 from modqn.env.types import EnvParams, EnvState
+from modqn.tree import where_leading
 
 
 class Cleaner:
@@ -113,13 +114,7 @@ class Cleaner:
             take = pending[index]
             fresh = jax.vmap(reset_layout, in_axes=(0, None, 0))(split[index, 1], params, take)
             current = jax.tree.map(lambda x: x[index], selected)
-            chosen = jax.tree.map(
-                lambda new, old: jnp.where(
-                    take.reshape(take.shape + (1,) * (new.ndim - 1)), new, old
-                ),
-                fresh,
-                current,
-            )
+            chosen = where_leading(take, fresh, current)
             selected = jax.tree.map(lambda x, c: x.at[index].set(c), selected, chosen)
             return selected, pending.at[index].set(False)
 
