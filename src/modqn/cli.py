@@ -236,7 +236,10 @@ def _bench(argv: list[str]) -> None:
     else:
         from modqn.bench.train_bench import run_train_bench
 
-        run_train_bench(padding=args.padding, json=args.json)
+        result = run_train_bench(padding=args.padding, json=args.json)
+        if not args.json:
+            for name, value in result.items():
+                print(f"{name:>32}: {value}")
 
 
 HANDLERS = {
