@@ -83,10 +83,8 @@ def make_train(config: Config) -> Trainer:
     update = make_update(config, network)
     n = tc.num_envs
     updates_per_iteration = max(1, n // tc.train_period)
-    if tc.chunk_steps % n:
-        raise ValueError(f"train.chunk_steps {tc.chunk_steps} must be a multiple of num_envs {n}")
-    iterations_per_chunk = tc.chunk_steps // n
-    num_chunks = -(-tc.total_steps // tc.chunk_steps)
+    iterations_per_chunk = tc.chunk_steps // n  # TrainConfig checks both divide exactly
+    num_chunks = tc.total_steps // tc.chunk_steps
 
     def init(key: jax.Array, use_decision_values=None, priorities=None) -> TrainState:
         """A fresh state. The variant and the priorities are arrays in the state (defaults from
