@@ -105,16 +105,21 @@ def _pct(x: float) -> str:
 _MARK = {1: " (better)", -1: " (worse)", 0: ""}
 
 
-def to_markdown(table: Table, other: Table | None = None) -> str:
-    """Markdown: a sums row and a Delta row per priority set; Delta cells marked vs `other`."""
-    d = deltas(table)
-    marks = colours(table, other) if other is not None else np.zeros_like(d, dtype=int)
-    lines = [
-        f"**{table.name}**",
+def _markdown_header(title: str) -> list[str]:
+    """A title line and the header of a per-priority-set Markdown table."""
+    return [
+        title,
         "",
         "| p (ca, fc, rg) | row | " + " | ".join(COLUMNS) + " |",
         "|---|---|" + "---|" * len(COLUMNS),
     ]
+
+
+def to_markdown(table: Table, other: Table | None = None) -> str:
+    """Markdown: a sums row and a Delta row per priority set; Delta cells marked vs `other`."""
+    d = deltas(table)
+    marks = colours(table, other) if other is not None else np.zeros_like(d, dtype=int)
+    lines = _markdown_header(f"**{table.name}**")
     for i, p in enumerate(table.priority_sets):
         lines.append(f"| {_p(p)} | sum | " + " | ".join(_num(x) for x in table.sums[i]) + " |")
         cells = [_pct(x) + _MARK[int(m)] for x, m in zip(d[i], marks[i], strict=True)]
@@ -178,12 +183,7 @@ def comparison_markdown(ours: Table, paper: Table) -> str:
     """Our sums and Deltas beside the paper's, cell by cell ('ours / paper')."""
     _check_pair(ours, paper)
     d_ours, d_paper = deltas(ours), deltas(paper)
-    lines = [
-        f"**{ours.name} (ours) / {paper.name}**",
-        "",
-        "| p (ca, fc, rg) | row | " + " | ".join(COLUMNS) + " |",
-        "|---|---|" + "---|" * len(COLUMNS),
-    ]
+    lines = _markdown_header(f"**{ours.name} (ours) / {paper.name}**")
     for i, p in enumerate(ours.priority_sets):
         sums = [f"{_num(a)} / {_num(b)}" for a, b in zip(ours.sums[i], paper.sums[i], strict=True)]
         lines.append(f"| {_p(p)} | sum | " + " | ".join(sums) + " |")

@@ -63,7 +63,8 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
         if resume:
             info = ckpt.read_run_info(out)
             old = ckpt.read_config(out)
-            if old.replace(train=config.train) != config or _differs_beyond_length(old, config):
+            same_length = dataclasses.replace(old.train, total_steps=config.train.total_steps)
+            if old.replace(train=same_length) != config:
                 raise ConfigError(
                     f"--resume {out}: the run was made with a different config; "
                     "resume with the same settings (only train.total_steps may grow)"
@@ -88,10 +89,6 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
     elif resume:
         raise ConfigError(f"--resume {out}: no run there to resume")
     return False
-
-
-def _differs_beyond_length(old: Config, new: Config) -> bool:
-    return dataclasses.replace(old.train, total_steps=new.train.total_steps) != new.train
 
 
 def episode_rows(metrics: StepMetrics, t0: int, num_envs: int, seeds: list[int], counts: list[int]):
