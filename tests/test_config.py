@@ -4,7 +4,14 @@ import dataclasses
 
 import pytest
 
-from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError, TrainConfig, check_priorities
+from modqn.config import (
+    PAPER_PRIORITY_SETS,
+    Config,
+    ConfigError,
+    NetworkConfig,
+    TrainConfig,
+    check_priorities,
+)
 
 
 @pytest.mark.parametrize(
@@ -25,6 +32,20 @@ from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError, TrainConfig, 
 def test_bad_train_values_name_the_field(overrides, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         TrainConfig(**overrides)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"layout": "grouped"}, "network.layout"),
+        ({"conv": "winograd"}, "network.conv"),
+        ({"trunk": "tied"}, "network.trunk"),
+    ],
+)
+def test_bad_network_values_name_the_field(overrides, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        NetworkConfig(**overrides)
+    assert NetworkConfig(layout="fused", conv="mixed").layout == "fused"
 
 
 def test_presets_are_valid_and_differ():

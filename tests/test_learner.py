@@ -4,6 +4,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from modqn.config import Config, NetworkConfig, TrainConfig
 from modqn.learner import init_learner, make_update, update_target
@@ -66,17 +67,21 @@ def test_jit_matches_no_jit():
     np.testing.assert_allclose(jitted_metrics["loss"], eager_metrics["loss"], rtol=1e-5)
 
 
-def test_stacked_layout_same_update():
-    stacked = Config(
-        network=NetworkConfig(padding="VALID", hidden=16, layout="stacked", conv="flax"),
+@pytest.mark.parametrize(
+    ("layout", "conv"), [("stacked", "flax"), ("unrolled", "mixed"), ("fused", "mixed")]
+)
+def test_layouts_same_update(layout, conv):
+    other = Config(
+        network=NetworkConfig(padding="VALID", hidden=16, layout=layout, conv=conv),
         train=CONFIG.train,
     )
     _, state, update = _setup()
-    _, _, update_stacked = _setup(stacked)
+    _, _, update_other = _setup(other)
     batch = _batch(2)
     a, metrics_a = jax.jit(update)(state, batch)
-    b, metrics_b = jax.jit(update_stacked)(state, batch)
+    b, metrics_b = jax.jit(update_other)(state, batch)
     np.testing.assert_allclose(metrics_a["grad_norm"], metrics_b["grad_norm"], rtol=1e-4)
+    np.testing.assert_allclose(metrics_a["loss"], metrics_b["loss"], rtol=1e-5)
     # Adam's first step is about lr * sign(g): tiny gradients may round either way.
     for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
         np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4)

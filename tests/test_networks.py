@@ -1,5 +1,7 @@
 """Tests for the per-objective dueling networks."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -87,17 +89,28 @@ def test_im2col_conv_matches_lax(padding, kernel, stride):
 @pytest.mark.parametrize(
     ("padding", "variants"),
     [
-        ("SAME", (("unrolled", "im2col"),)),
-        ("VALID", (("unrolled", "im2col"), ("stacked", "flax"), ("stacked", "im2col"))),
+        ("SAME", (("unrolled", "im2col"), ("unrolled", "mixed"), ("fused", "flax"))),
+        (
+            "VALID",
+            (
+                ("unrolled", "im2col"),
+                ("stacked", "flax"),
+                ("stacked", "im2col"),
+                ("unrolled", "mixed"),
+                ("fused", "im2col"),
+                ("fused", "mixed"),
+            ),
+        ),
     ],
 )
 def test_conv_impls_and_layouts_agree(padding, variants):
     obs = _obs(2)
     reference = _network(padding, "unrolled", "flax")
     params = reference.init(jax.random.key(3))
-    # Same key, same parameters whatever the convolution kernel.
-    im2col_params = _network(padding, "unrolled", "im2col").init(jax.random.key(3))
-    jax.tree.map(np.testing.assert_array_equal, params, im2col_params)
+    # Same key, same parameters whatever the convolution kernel and layout.
+    for layout, conv in variants:
+        other = _network(padding, layout, conv).init(jax.random.key(3))
+        jax.tree.map(np.testing.assert_array_equal, params, other)
     expected = reference.apply(params, obs)
     for layout, conv in variants:
         out = _network(padding, layout, conv).apply(params, obs)
@@ -105,7 +118,67 @@ def test_conv_impls_and_layouts_agree(padding, variants):
             np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-4)
 
 
-@pytest.mark.parametrize(("trunk", "layout"), [("separate", "stacked"), ("shared", "unrolled")])
+def _output_loss(network, params, obs):
+    out = network.apply(params, obs)
+    return jnp.sum(out.q**2) + jnp.sum(out.decision_value) + jnp.sum(out.scaled_decision_value)
+
+
+@pytest.mark.parametrize(
+    ("padding", "layout", "conv"),
+    [
+        ("VALID", "unrolled", "mixed"),
+        ("VALID", "fused", "im2col"),
+        ("VALID", "fused", "mixed"),
+        ("SAME", "fused", "flax"),
+    ],
+)
+def test_gradients_agree(padding, layout, conv):
+    obs = _obs(3, seed=1)
+    reference = _network(padding, "unrolled", "flax")
+    params = reference.init(jax.random.key(4))
+    grad = jax.jit(jax.grad(_output_loss, argnums=1), static_argnums=0)
+    expected = grad(reference.network, params, obs)
+    got = grad(_network(padding, layout, conv).network, params, obs)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(expected), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4)
+
+
+@pytest.mark.parametrize(("layout", "conv"), [("unrolled", "mixed"), ("fused", "flax")])
+def test_vmapped_over_seeds_equals_each_seed(layout, conv):
+    # lax's convolution vmaps as im2col (a custom batching rule): same values and gradients.
+    network = _network(layout=layout, conv=conv).network
+    keys = jax.random.split(jax.random.key(5), 2)
+    params = jax.vmap(network.init)(keys)
+    obs = jnp.stack([_obs(2, seed=2), _obs(2, seed=3)])
+    value_and_grad = jax.value_and_grad(functools.partial(_output_loss, network))
+    batched = jax.jit(jax.vmap(value_and_grad))(params, obs)
+    for seed in range(2):
+        one = jax.tree.map(lambda leaf, seed=seed: leaf[seed], params)
+        single = jax.jit(value_and_grad)(one, obs[seed])
+        for a, b in zip(jax.tree.leaves(batched), jax.tree.leaves(single), strict=True):
+            np.testing.assert_allclose(a[seed], b, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("layout", ["unrolled", "fused"])
+def test_apply_sets_equals_apply(layout):
+    network = _network(layout=layout, conv="im2col").network
+    online, target = network.init(jax.random.key(6)), network.init(jax.random.key(7))
+    obs = _obs(3)
+    both = jax.jit(network.apply_sets, static_argnames="objectives")
+    for sets in ((online, target), (target,)):
+        for out, params in zip(both(sets, obs), sets, strict=True):
+            for got, want in zip(out, jax.jit(network.apply)(params, obs), strict=True):
+                np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    subset = both((online, target), obs, objectives=(2, 0))
+    assert subset[1].q.shape == (2, 3, 3)
+    np.testing.assert_allclose(
+        subset[1].q, jax.jit(network.apply)(target, obs).q[jnp.array([2, 0])], rtol=1e-5, atol=1e-6
+    )
+
+
+@pytest.mark.parametrize(
+    ("trunk", "layout"), [("separate", "stacked"), ("separate", "fused"), ("shared", "unrolled")]
+)
 def test_objective_subset_equals_rows(trunk, layout):
     network = _network(trunk=trunk, layout=layout)
     params = network.init(jax.random.key(0))

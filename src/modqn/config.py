@@ -90,19 +90,25 @@ class NetworkConfig:
     """Units of the hidden layer of each dueling stream."""
     trunk: Literal["separate", "shared"] = "separate"
     """'separate': one convolutional stack per objective (the paper); 'shared': one for all."""
-    layout: Literal["auto", "unrolled", "stacked"] = "auto"
-    """How the per-objective networks are computed: a Python loop, or vmapped stacked params."""
-    conv: Literal["auto", "flax", "im2col"] = "auto"
-    """Convolution kernel: flax.linen.Conv, or im2col (strided slices) plus one matmul."""
+    layout: Literal["auto", "unrolled", "stacked", "fused"] = "auto"
+    """Per-objective networks: a Python loop, vmapped stacked params, or fused first layers."""
+    conv: Literal["auto", "flax", "im2col", "mixed"] = "auto"
+    """Convolution kernel: flax.linen.Conv, im2col (slices and a matmul), or mixed per layer."""
 
     def __post_init__(self) -> None:
         _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
         _require(self.hidden > 0, "network.hidden", f"must be positive, got {self.hidden}")
         _require(self.trunk in ("separate", "shared"), "network.trunk", f"got {self.trunk!r}")
         _require(
-            self.layout in ("auto", "unrolled", "stacked"), "network.layout", f"got {self.layout!r}"
+            self.layout in ("auto", "unrolled", "stacked", "fused"),
+            "network.layout",
+            f"must be auto, unrolled, stacked or fused, got {self.layout!r}",
         )
-        _require(self.conv in ("auto", "flax", "im2col"), "network.conv", f"got {self.conv!r}")
+        _require(
+            self.conv in ("auto", "flax", "im2col", "mixed"),
+            "network.conv",
+            f"must be auto, flax, im2col or mixed, got {self.conv!r}",
+        )
 
 
 @dataclass(frozen=True)

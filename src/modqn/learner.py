@@ -53,8 +53,9 @@ def make_update(
 
     def update(state: LearnerState, batch: Transition) -> tuple[LearnerState, dict]:
         # s' through the online network (for a*) and the target network: no gradients.
-        online_t = jax.lax.stop_gradient(network.apply(state.params, batch.obs_t))
-        target_t = network.apply(state.target_params, batch.obs_t)
+        online_t, target_t = jax.lax.stop_gradient(
+            network.apply_sets((state.params, state.target_params), batch.obs_t)
+        )
 
         def loss_fn(params: Params):
             online_tm1 = network.apply(params, batch.obs_tm1)

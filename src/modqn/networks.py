@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import chex
@@ -69,6 +70,83 @@ def im2col_conv(
     return patches @ kernel.reshape(kh * kw * cin, cout) + bias
 
 
+def _vmapped_as(function: Callable, batched: Callable) -> Callable:
+    """`function`, except that `jax.vmap` of it runs `jax.vmap(batched)` (the same maths)."""
+    custom = jax.custom_batching.custom_vmap(function)
+
+    @custom.def_vmap
+    def rule(axis_size, in_batched, *args):
+        del axis_size
+        out = jax.vmap(batched, in_axes=tuple(0 if b else None for b in in_batched))(*args)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return custom
+
+
+@functools.cache
+def _seed_safe_lax_conv(strides: tuple[int, int], padding: str) -> Callable:
+    """lax's convolution (x, kernel, bias) whose forward and gradients turn into im2col's
+    when vmapped: vmapping lax's convolution over kernels (seeds) makes it a grouped
+    convolution, which XLA's CPU backend runs several times slower than batched matmuls."""
+
+    def by_lax(x, kernel, bias):
+        dimension_numbers = ("NHWC", "HWIO", "NHWC")
+        out = lax.conv_general_dilated(
+            x, kernel, strides, padding, dimension_numbers=dimension_numbers
+        )
+        return out + bias
+
+    def by_im2col(x, kernel, bias):
+        return im2col_conv(x, kernel, bias, strides, padding)
+
+    def gradients(conv: Callable) -> Callable:
+        def vjp(x, kernel, bias, g):
+            return jax.vjp(conv, x, kernel, bias)[1](g)
+
+        return vjp
+
+    forward = _vmapped_as(by_lax, by_im2col)
+    backward = _vmapped_as(gradients(by_lax), gradients(by_im2col))
+
+    @jax.custom_vjp
+    def conv(x, kernel, bias):
+        return forward(x, kernel, bias)
+
+    conv.defvjp(lambda *args: (forward(*args), args), lambda args, g: backward(*args, g))
+    return conv
+
+
+def conv2d(
+    x: jax.Array,
+    kernel: jax.Array,
+    bias: jax.Array,
+    strides: Sequence[int],
+    padding: str,
+    conv: str,
+) -> jax.Array:
+    """`nn.Conv`'s maths on explicit parameters: `im2col_conv` for conv "im2col", else lax's
+    convolution (vmapped as im2col)."""
+    if conv == "im2col":
+        return im2col_conv(x, kernel, bias, strides, padding)
+    return _seed_safe_lax_conv(tuple(strides), padding)(x, kernel, bias)
+
+
+class LaxConv(nn.Module):
+    """Drop-in for `nn.Conv` with lax's convolution that vmaps over seeds as im2col."""
+
+    features: int
+    kernel_size: tuple[int, int]
+    strides: tuple[int, int]
+    padding: str
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        shape = (*self.kernel_size, x.shape[-1], self.features)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        return conv2d(x, kernel, bias, self.strides, self.padding, "lax")
+
+
 class Im2colConv(nn.Module):
     """Drop-in for `nn.Conv` (same parameter names, shapes and initialisers)."""
 
@@ -85,11 +163,19 @@ class Im2colConv(nn.Module):
         return im2col_conv(x, kernel, bias, self.strides, self.padding)
 
 
+def layer_conv(conv: str, stride: int) -> str:
+    """The kernel of one layer: "mixed" is lax's convolution for the strided layers and
+    im2col for the stride-1 layer (whose input gradient lax's convolution computes slowly)."""
+    if conv == "mixed":
+        return "lax" if stride > 1 else "im2col"
+    return conv
+
+
 class Torso(nn.Module):
     """Three convolutions with ReLU, no pooling, flattened: [B, 50, 50, 1] in [0, 1] -> [B, F]."""
 
     padding: str
-    conv: str  # "flax" | "im2col"
+    conv: str  # "flax" | "im2col" | "mixed"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -101,7 +187,10 @@ class Torso(nn.Module):
                 padding=self.padding,
                 name=f"conv{index}",
             )
-            x = nn.relu(nn.Conv(**kwargs)(x) if self.conv == "flax" else Im2colConv(**kwargs)(x))
+            module = {"flax": nn.Conv, "lax": LaxConv, "im2col": Im2colConv}[
+                layer_conv(self.conv, stride)
+            ]
+            x = nn.relu(module(**kwargs)(x))
         return x.reshape(x.shape[0], -1)
 
 
@@ -140,6 +229,57 @@ class ObjectiveNetwork(nn.Module):
         return DuelingHead(self.hidden, self.num_actions, name="head")(features)
 
 
+def fused_objective_networks(
+    networks: Sequence[Params], x: jax.Array, padding: str, conv: str
+) -> tuple[jax.Array, jax.Array]:
+    """G objective networks on one batch: the same maths as G `ObjectiveNetwork`s, fewer ops.
+
+    Every network sees the same x, so the first convolution is one convolution with the G
+    kernels concatenated (G x 32 output channels); each head's two hidden stream layers are
+    one layer with their kernels concatenated. networks: G `ObjectiveNetwork` params;
+    x [B, 50, 50, 1] in [0, 1] -> q [G, B, A], raw decision value D [G, B].
+    """
+    (features0, size0, stride0), *later = CONV_LAYERS
+
+    def concat(layer: str, leaf: str) -> jax.Array:
+        return jnp.concatenate([n["torso"][layer][leaf] for n in networks], axis=-1)
+
+    strides0 = (stride0, stride0)
+    conv0 = layer_conv(conv, stride0)
+    h = nn.relu(
+        conv2d(x, concat("conv0", "kernel"), concat("conv0", "bias"), strides0, padding, conv0)
+    )
+    outputs = []
+    for g, network in enumerate(networks):
+        hg = h[..., g * features0 : (g + 1) * features0]
+        for index, (_, _, stride) in enumerate(later, start=1):
+            layer = network["torso"][f"conv{index}"]
+            hg = nn.relu(
+                conv2d(
+                    hg,
+                    layer["kernel"],
+                    layer["bias"],
+                    (stride, stride),
+                    padding,
+                    layer_conv(conv, stride),
+                )
+            )
+        hg = hg.reshape(hg.shape[0], -1)
+        head = network["head"]
+        value_hidden, advantage_hidden = head["value_hidden"], head["advantage_hidden"]
+        hidden = value_hidden["kernel"].shape[-1]
+        kernel = jnp.concatenate([value_hidden["kernel"], advantage_hidden["kernel"]], axis=-1)
+        bias = jnp.concatenate([value_hidden["bias"], advantage_hidden["bias"]])
+        streams = nn.relu(hg @ kernel + bias)
+        value_h, advantage_h = streams[:, :hidden], streams[:, hidden:]
+        value = value_h @ head["value"]["kernel"] + head["value"]["bias"]
+        decision_value = value_h @ head["decision_value"]["kernel"] + head["decision_value"]["bias"]
+        advantage = advantage_h @ head["advantage"]["kernel"] + head["advantage"]["bias"]
+        q = value + advantage - advantage.mean(axis=-1, keepdims=True)
+        outputs.append((q, decision_value[:, 0]))
+    return jnp.stack([q for q, _ in outputs]), jnp.stack([d for _, d in outputs])
+
+
 def _init_scaling() -> dict:
     # The reference's d = sigmoid(w * (D + b)) starts at w = 1, b = 0 (alpha = 0, beta = 1).
     return {"w": jnp.ones((), jnp.float32), "b": jnp.zeros((), jnp.float32)}
@@ -161,8 +301,8 @@ class Network:
     config: NetworkConfig
     num_objectives: int
     num_actions: int
-    layout: str  # resolved: "unrolled" | "stacked"
-    conv: str  # resolved: "flax" | "im2col"
+    layout: str  # resolved: "unrolled" | "stacked" | "fused"
+    conv: str  # resolved: "flax" | "im2col" | "mixed"
 
     def _objective_module(self) -> ObjectiveNetwork:
         return ObjectiveNetwork(
@@ -202,9 +342,42 @@ class Network:
 
         `objectives` (static) selects which objective networks run, default all, in that order.
         """
+        return self.apply_sets((params,), obs, objectives)[0]
+
+    def apply_sets(
+        self,
+        param_sets: Sequence[Params],
+        obs: jax.Array,
+        objectives: Sequence[int] | None = None,
+    ) -> tuple[NetworkOutput, ...]:
+        """`apply` of several parameter sets (online and target) to one batch, one output each.
+
+        The "fused" layout runs all of them in one pass (one first convolution for every
+        network of every set); the other layouts apply each set in turn.
+        """
         chex.assert_rank(obs, 4)
         objectives = tuple(range(self.num_objectives)) if objectives is None else tuple(objectives)
         x = obs.astype(jnp.float32) / 255.0
+        if self.config.trunk == "separate" and self.layout == "fused":
+            selected = [params[i] for params in param_sets for i in objectives]
+            q, decision_value = fused_objective_networks(
+                [p["network"] for p in selected], x, self.config.padding, self.conv
+            )
+            w = jnp.stack([p["scaling"]["w"] for p in selected])
+            b = jnp.stack([p["scaling"]["b"] for p in selected])
+            d = scaled_decision_value(decision_value, w[:, None], b[:, None])
+            n = len(objectives)
+            return tuple(
+                NetworkOutput(
+                    q=q[k * n : (k + 1) * n],
+                    decision_value=decision_value[k * n : (k + 1) * n],
+                    scaled_decision_value=d[k * n : (k + 1) * n],
+                )
+                for k in range(len(param_sets))
+            )
+        return tuple(self._apply(params, x, objectives) for params in param_sets)
+
+    def _apply(self, params: Params, x: jax.Array, objectives: tuple[int, ...]) -> NetworkOutput:
         if self.config.trunk == "shared":
             features = self._torso().apply({"params": params["trunk"]}, x)
             head = self._head()
