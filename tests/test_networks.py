@@ -89,7 +89,7 @@ def test_im2col_conv_matches_lax(padding, kernel, stride):
 @pytest.mark.parametrize(
     ("padding", "variants"),
     [
-        ("SAME", (("unrolled", "im2col"), ("unrolled", "mixed"), ("fused", "flax"))),
+        ("SAME", (("unrolled", "im2col"), ("unrolled", "lax"), ("fused", "flax"))),
         (
             "VALID",
             (
@@ -143,9 +143,11 @@ def test_gradients_agree(padding, layout, conv):
         np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4)
 
 
-@pytest.mark.parametrize(("layout", "conv"), [("unrolled", "mixed"), ("fused", "flax")])
+@pytest.mark.parametrize(
+    ("layout", "conv"), [("unrolled", "mixed"), ("stacked", "lax"), ("fused", "flax")]
+)
 def test_vmapped_over_seeds_equals_each_seed(layout, conv):
-    # lax's convolution vmaps as im2col (a custom batching rule): same values and gradients.
+    # lax's convolution is unrolled under vmap (a custom batching rule): same values, gradients.
     network = _network(layout=layout, conv=conv).network
     keys = jax.random.split(jax.random.key(5), 2)
     params = jax.vmap(network.init)(keys)

@@ -92,8 +92,8 @@ class NetworkConfig:
     """'separate': one convolutional stack per objective (the paper); 'shared': one for all."""
     layout: Literal["auto", "unrolled", "stacked", "fused"] = "auto"
     """Per-objective networks: a Python loop, vmapped stacked params, or fused first layers."""
-    conv: Literal["auto", "flax", "im2col", "mixed"] = "auto"
-    """Convolution kernel: flax.linen.Conv, im2col (slices and a matmul), or mixed per layer."""
+    conv: Literal["auto", "flax", "im2col", "lax", "mixed"] = "auto"
+    """Convolution: flax's Conv, im2col, lax's (one per seed under vmap), mixed (lax, im2col)."""
 
     def __post_init__(self) -> None:
         _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
@@ -105,9 +105,9 @@ class NetworkConfig:
             f"must be auto, unrolled, stacked or fused, got {self.layout!r}",
         )
         _require(
-            self.conv in ("auto", "flax", "im2col", "mixed"),
+            self.conv in ("auto", "flax", "im2col", "lax", "mixed"),
             "network.conv",
-            f"must be auto, flax, im2col or mixed, got {self.conv!r}",
+            f"must be auto, flax, im2col, lax or mixed, got {self.conv!r}",
         )
 
 

@@ -23,9 +23,10 @@ Params = Any
 CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
 
 # Chosen by measurement (`modqn bench train`, docs/performance.md); others use "flax".
-# On XLA CPU with VALID padding the im2col convolution's weight gradient is a plain matmul
-# and wins (9.5 vs 15.2 ms per update); with SAME padding flax's Conv wins (34 vs 51 ms).
-_AUTO_CONV = {("cpu", "VALID"): "im2col", ("cpu", "SAME"): "flax"}
+# On XLA CPU with VALID padding lax's convolution wins for the strided layers and im2col for
+# the stride-1 layer, whose input gradient lax computes slowly ("mixed"); with SAME padding
+# flax's Conv wins throughout. Fusing the networks ("fused") measured no faster than unrolled.
+_AUTO_CONV = {("cpu", "VALID"): "mixed", ("cpu", "SAME"): "flax"}
 _AUTO_LAYOUT = {"cpu": "unrolled"}
 
 
@@ -70,49 +71,50 @@ def im2col_conv(
     return patches @ kernel.reshape(kh * kw * cin, cout) + bias
 
 
-def _vmapped_as(function: Callable, batched: Callable) -> Callable:
-    """`function`, except that `jax.vmap` of it runs `jax.vmap(batched)` (the same maths)."""
+def _unrolled_vmap(function: Callable) -> Callable:
+    """`function`, except that `jax.vmap` of it calls it once per element (a Python loop)."""
     custom = jax.custom_batching.custom_vmap(function)
 
     @custom.def_vmap
     def rule(axis_size, in_batched, *args):
-        del axis_size
-        out = jax.vmap(batched, in_axes=tuple(0 if b else None for b in in_batched))(*args)
+        outs = [
+            function(
+                *(arg[i] if batched else arg for arg, batched in zip(args, in_batched, strict=True))
+            )
+            for i in range(axis_size)
+        ]
+        out = jax.tree.map(lambda *leaves: jnp.stack(leaves), *outs)
         return out, jax.tree.map(lambda _: True, out)
 
     return custom
 
 
 @functools.cache
-def _seed_safe_lax_conv(strides: tuple[int, int], padding: str) -> Callable:
-    """lax's convolution (x, kernel, bias) whose forward and gradients turn into im2col's
-    when vmapped: vmapping lax's convolution over kernels (seeds) makes it a grouped
-    convolution, which XLA's CPU backend runs several times slower than batched matmuls."""
+def _lax_conv(strides: tuple[int, int], padding: str) -> Callable:
+    """lax's convolution (x, kernel, bias) -> [B, OH, OW, F], forward and gradients unrolled
+    under `jax.vmap`: vmapping lax's convolution over kernels (seeds) makes it a grouped
+    convolution, which XLA's CPU backend runs several times slower than one per seed."""
 
-    def by_lax(x, kernel, bias):
+    def forward(x, kernel, bias):
         dimension_numbers = ("NHWC", "HWIO", "NHWC")
         out = lax.conv_general_dilated(
             x, kernel, strides, padding, dimension_numbers=dimension_numbers
         )
         return out + bias
 
-    def by_im2col(x, kernel, bias):
-        return im2col_conv(x, kernel, bias, strides, padding)
+    def backward(x, kernel, bias, g):
+        return jax.vjp(forward, x, kernel, bias)[1](g)
 
-    def gradients(conv: Callable) -> Callable:
-        def vjp(x, kernel, bias, g):
-            return jax.vjp(conv, x, kernel, bias)[1](g)
-
-        return vjp
-
-    forward = _vmapped_as(by_lax, by_im2col)
-    backward = _vmapped_as(gradients(by_lax), gradients(by_im2col))
+    forward_unrolled, backward_unrolled = _unrolled_vmap(forward), _unrolled_vmap(backward)
 
     @jax.custom_vjp
     def conv(x, kernel, bias):
-        return forward(x, kernel, bias)
+        return forward_unrolled(x, kernel, bias)
 
-    conv.defvjp(lambda *args: (forward(*args), args), lambda args, g: backward(*args, g))
+    conv.defvjp(
+        lambda *args: (forward_unrolled(*args), args),
+        lambda args, g: backward_unrolled(*args, g),
+    )
     return conv
 
 
@@ -125,14 +127,14 @@ def conv2d(
     conv: str,
 ) -> jax.Array:
     """`nn.Conv`'s maths on explicit parameters: `im2col_conv` for conv "im2col", else lax's
-    convolution (vmapped as im2col)."""
+    convolution (unrolled under `jax.vmap`)."""
     if conv == "im2col":
         return im2col_conv(x, kernel, bias, strides, padding)
-    return _seed_safe_lax_conv(tuple(strides), padding)(x, kernel, bias)
+    return _lax_conv(tuple(strides), padding)(x, kernel, bias)
 
 
 class LaxConv(nn.Module):
-    """Drop-in for `nn.Conv` with lax's convolution that vmaps over seeds as im2col."""
+    """Drop-in for `nn.Conv` (same parameters) whose convolution is unrolled under vmap."""
 
     features: int
     kernel_size: tuple[int, int]
@@ -175,7 +177,7 @@ class Torso(nn.Module):
     """Three convolutions with ReLU, no pooling, flattened: [B, 50, 50, 1] in [0, 1] -> [B, F]."""
 
     padding: str
-    conv: str  # "flax" | "im2col" | "mixed"
+    conv: str  # "flax" | "im2col" | "lax" | "mixed"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -302,7 +304,7 @@ class Network:
     num_objectives: int
     num_actions: int
     layout: str  # resolved: "unrolled" | "stacked" | "fused"
-    conv: str  # resolved: "flax" | "im2col" | "mixed"
+    conv: str  # resolved: "flax" | "im2col" | "lax" | "mixed"
 
     def _objective_module(self) -> ObjectiveNetwork:
         return ObjectiveNetwork(

@@ -131,8 +131,8 @@ def run_train_bench(
         return base.replace(network=dataclasses.replace(base.network, **changes))
 
     layouts = {}
-    for conv in ("flax", "im2col"):
-        for layout in ("unrolled", "stacked"):
+    for conv in ("flax", "im2col", "lax", "mixed"):
+        for layout in ("unrolled", "stacked", "fused"):
             layouts[f"{layout}/{conv}"] = _update_ms(
                 with_network(layout=layout, conv=conv), repeats
             )
