@@ -1,9 +1,12 @@
-"""The agent's egocentric camera (../specs/cleaner.md, "Observation"), rasterised by rows."""
+"""The agent's egocentric camera (../specs/cleaner.md, "Observation"): rectangles rasterised
+by rows, dirt by patches, the agent's own body fixed in its view."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax import lax
 
 from modqn.env.constants import (
     AGENT_RADIUS,
@@ -26,6 +29,10 @@ CENTRE_COLUMN = OBS_SIZE / 2 - 0.5  # column coordinate of the agent's centre (2
 _ROW_AHEAD = (OBS_SIZE - 0.5 - jnp.arange(OBS_SIZE, dtype=jnp.float32)) / PIXELS_PER_UNIT
 """v of each row: how far ahead of the agent's centre its pixel centres lie, [H]."""
 _AXIS_EPS = 1e-20  # |direction component| below this counts as axis-aligned
+DIRT_PATCH = 7
+"""Rows and columns of pixels one dirt item can cover: a disc of radius 3 pixels."""
+_CANVAS_MARGIN = 8  # dirt canvas margin: every patch that can touch the view fits inside
+GRAY_DIRT = GRAY_SOLID  # the dirt's black discs
 
 
 def agent_gray(energy: jax.Array) -> jax.Array:
@@ -45,62 +52,100 @@ def _span_bits(lo: jax.Array, hi: jax.Array) -> jax.Array:
     return jnp.left_shift(1, stop) - jnp.left_shift(1, start)
 
 
-def _to_columns(u_lo: jax.Array, u_hi: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Column range [c_lo, c_hi] of pixel centres with u in [u_lo, u_hi] (in column units)."""
-    lo = jnp.ceil(jnp.clip(u_lo + CENTRE_COLUMN, -1.0, OBS_SIZE))
-    hi = jnp.floor(jnp.clip(u_hi + CENTRE_COLUMN, -1.0, OBS_SIZE))
-    return lo.astype(jnp.int32), hi.astype(jnp.int32)
-
-
-def _slab(edge_lo, edge_hi, origin, step):
-    """Parameter interval (in columns) where origin + t * step lies in [edge_lo, edge_hi].
-
-    edge_lo, edge_hi [R]; origin [H] (one per row); step a scalar (world units per column).
-    An axis-aligned step (|step| ~ 0) gives all or nothing, without dividing by zero.
-    """
-    flat = jnp.abs(step) < _AXIS_EPS
-    inv = 1.0 / jnp.where(flat, 1.0, step)
-    t0 = (edge_lo[None, :] - origin[:, None]) * inv
-    t1 = (edge_hi[None, :] - origin[:, None]) * inv
-    inside = (edge_lo[None, :] <= origin[:, None]) & (origin[:, None] <= edge_hi[None, :])
-    big = jnp.float32(1e9)
-    lo = jnp.where(flat, jnp.where(inside, -big, big), jnp.minimum(t0, t1))
-    hi = jnp.where(flat, jnp.where(inside, big, -big), jnp.maximum(t0, t1))
-    return lo, hi
-
-
-def _rect_bits(rects: jax.Array, mask: jax.Array, base: jax.Array, right: jax.Array) -> jax.Array:
+def _rect_bits(
+    rects: jax.Array, mask: jax.Array, pos: jax.Array, ahead: jax.Array, right: jax.Array
+) -> jax.Array:
     """Union over present rectangles of their pixels, per row: [R, 4], [R] -> [H, NUM_WORDS].
 
-    Row r's pixel centres are base_r + t * right (t in columns from the centre column), so a
-    rectangle covers the slab intersection of t on that row.
+    Row r's pixel centres are pos + v_r ahead + t right / 10, t in columns from the centre
+    column. Along each axis the line crosses the rectangle's slab edges at
+    t = (edge - pos - v_r ahead) * 10 / right, linear in v_r; the rectangle covers the t
+    between the later entry and the earlier exit. An axis-aligned line (right ~ 0 on that
+    axis) gets a tiny step, which moves its crossings off to +-infinity on the right sides.
     """
-    x_lo, x_hi = _slab(rects[:, 0] - rects[:, 2], rects[:, 0] + rects[:, 2], base[:, 0], right[0])
-    y_lo, y_hi = _slab(rects[:, 1] - rects[:, 3], rects[:, 1] + rects[:, 3], base[:, 1], right[1])
-    lo, hi = _to_columns(jnp.maximum(x_lo, y_lo), jnp.minimum(x_hi, y_hi))
-    hi = jnp.where(mask[None, :], hi, -1)
-    return jnp.bitwise_or.reduce(_span_bits(lo, hi), axis=1)
+    step = right / PIXELS_PER_UNIT  # world units per column, [2]
+    step = jnp.where(jnp.abs(step) < _AXIS_EPS, _AXIS_EPS, step)
+    inv = 1.0 / step
+    low, high = rects[:, :2] - rects[:, 2:], rects[:, :2] + rects[:, 2:]  # [R, 2]
+    forward = inv > 0  # entering through the low edge
+    # Crossings at row v: (edge - pos) * inv - v * ahead * inv, shifted to column numbers.
+    enter = (jnp.where(forward, low, high) - pos) * inv + CENTRE_COLUMN
+    leave = (jnp.where(forward, high, low) - pos) * inv + CENTRE_COLUMN
+    leave = jnp.where(mask[:, None], leave, -jnp.inf)  # absent slots cover nothing
+    slope = -ahead * inv  # [2]
+    v = _ROW_AHEAD
+
+    def draw(words, crossings):
+        enter, leave = crossings  # [2] each
+        first = jnp.maximum(enter[0] + v * slope[0], enter[1] + v * slope[1])  # [H]
+        last = jnp.minimum(leave[0] + v * slope[0], leave[1] + v * slope[1])
+        lo = jnp.ceil(jnp.clip(first, 0.0, OBS_SIZE)).astype(jnp.int32)
+        hi = jnp.floor(jnp.clip(last, -1.0, OBS_SIZE - 1)).astype(jnp.int32)
+        return words | _span_bits(lo, hi), None
+
+    # A loop over the rectangles keeps the row words materialised: fused into the per-pixel
+    # expansion, XLA's CPU backend would recompute them for every pixel.
+    words = jnp.zeros((OBS_SIZE, NUM_WORDS), jnp.int32)
+    return lax.scan(draw, words, (enter, leave))[0]
 
 
-def _disc_columns(
-    centres: jax.Array, radii: tuple[float, ...], pos: jax.Array, ahead: jax.Array, right: jax.Array
-) -> list[tuple[jax.Array, jax.Array]]:
-    """Per row, the column range each disc covers: centres [N, 2] -> per radius ([H, N], [H, N]).
+def _dirt_codes(dirt: jax.Array, pos: jax.Array, ahead: jax.Array, right: jax.Array) -> jax.Array:
+    """Per pixel, the topmost dirt item there and whether its white ring shows: [H, W] uint8.
 
-    With pos - centre = beta * right + gamma * ahead, row v's pixel centres at u to the right
-    lie inside a disc of radius rho iff (beta + u)^2 + (gamma + v)^2 <= rho^2.
+    Pixels inside item i's outer disc get the code 2 (i + 1) + (1 if in its white ring), all
+    others 0, so the maximum over items is the topmost one (later items on top). Each item
+    writes only the 7 x 7 patch of pixels its disc can cover (radius 3 pixels), by one
+    scatter-max into a canvas with a margin; an item whose patch misses the view writes
+    nothing. Squared pixel distances are compared to the squared radii in pixels.
     """
-    offset = pos[None, :] - centres
-    beta = offset @ right
-    gamma = offset @ ahead
-    g2 = (gamma[None, :] + _ROW_AHEAD[:, None]) ** 2
-    middle = -beta[None, :] * PIXELS_PER_UNIT
-    spans = []
-    for rho in radii:
-        h2 = rho**2 - g2
-        half = jnp.where(h2 >= 0, jnp.sqrt(jnp.maximum(h2, 0.0)) * PIXELS_PER_UNIT, -1.0)
-        spans.append(_to_columns(middle - half, middle + half))
-    return spans
+    offset = dirt - pos[None, :]
+    centre_col = offset @ right * PIXELS_PER_UNIT + CENTRE_COLUMN  # [N]
+    centre_row = (OBS_SIZE - 0.5) - offset @ ahead * PIXELS_PER_UNIT
+    reach = DIRT_RING_RADII[0] * PIXELS_PER_UNIT
+    first_row = jnp.floor(centre_row - reach)
+    first_col = jnp.floor(centre_col - reach)
+    steps = jnp.arange(DIRT_PATCH, dtype=jnp.float32)
+    dr2 = (first_row[:, None] + steps - centre_row[:, None]) ** 2  # [N, P]
+    dc2 = (first_col[:, None] + steps - centre_col[:, None]) ** 2
+    d2 = dr2[:, :, None] + dc2[:, None, :]  # [N, P, P]
+    outer, middle, inner = ((rho * PIXELS_PER_UNIT) ** 2 for rho in DIRT_RING_RADII)
+    number = jnp.arange(1, dirt.shape[0] + 1, dtype=jnp.int32)[:, None, None]
+    white = (d2 <= middle) & (d2 > inner)
+    code = jnp.where(d2 <= outer, 2 * number + white, 0).astype(jnp.uint8)
+
+    size = OBS_SIZE + 2 * _CANVAS_MARGIN
+    visible = (
+        (first_row > -DIRT_PATCH)
+        & (first_row < OBS_SIZE)
+        & (first_col > -DIRT_PATCH)
+        & (first_col < OBS_SIZE)
+    )
+    corner = jnp.stack([first_row, first_col], axis=-1).astype(jnp.int32) + _CANVAS_MARGIN
+    corner = jnp.where(visible[:, None], corner, size)  # out of bounds: the patch is dropped
+    numbers = lax.ScatterDimensionNumbers(
+        update_window_dims=(1, 2), inserted_window_dims=(), scatter_dims_to_operand_dims=(0, 1)
+    )
+    canvas = lax.scatter_max(jnp.zeros((size, size), jnp.uint8), corner, code, numbers, mode="drop")
+    view = slice(_CANVAS_MARGIN, _CANVAS_MARGIN + OBS_SIZE)
+    return canvas[view, view]
+
+
+def _fixed_disc(ahead: float, radius: float) -> np.ndarray:
+    """Pixels of a disc at a fixed place in the view, `ahead` units in front of the agent's
+    centre: the agent's body and its marker never move in its own view. [H, W] bool."""
+    u = (np.arange(OBS_SIZE) - CENTRE_COLUMN) / PIXELS_PER_UNIT
+    v = np.asarray(_ROW_AHEAD) - ahead
+    return u[None, :] ** 2 + v[:, None] ** 2 <= radius**2
+
+
+_MARKER_PIXELS = _fixed_disc(MARKER_AHEAD, MARKER_RADIUS)
+_BODY_PIXELS = _fixed_disc(0.0, AGENT_RADIUS) & ~_MARKER_PIXELS
+
+
+def _word_pixels(words: jax.Array) -> jax.Array:
+    """Row bitmask words [H, NUM_WORDS] -> [H, W] bool."""
+    bit = jnp.arange(OBS_SIZE, dtype=jnp.int32) % WORD_BITS
+    return ((jnp.repeat(words, WORD_BITS, axis=-1) >> bit) & 1) == 1
 
 
 def render_observation(state: EnvState) -> jax.Array:
@@ -110,59 +155,24 @@ def render_observation(state: EnvState) -> jax.Array:
     v = (49.5 - r) / 10, coloured by the topmost shape containing it, drawn in order: chargers
     (128), dirt (black r 0.3, white r 0.2, black r 0.12; later items on top), walls and
     obstacles (0), the agent's body (`agent_gray`), the marker (150); else the floor (255).
-    Every shape in view is drawn. Each row's pixel centres lie on one world-space line, so
-    each shape's column span on each row is found analytically, turned into two 25-bit
-    words per row, and combined per layer with bit operations; only the final layers are
-    expanded to pixels.
+    Every shape in view is drawn. Rectangles: each row's pixel centres lie on one world-space
+    line, so each rectangle's column span on each row is found analytically and kept as two
+    25-bit words per row. Dirt: each item's code is written into the 7 x 7 pixels around it
+    (`_dirt_codes`). The agent's body and marker are fixed pixels of its own view.
     """
     angle = state.agent_angle
     ahead = jnp.stack([jnp.cos(angle), jnp.sin(angle)])
     right = jnp.stack([jnp.sin(angle), -jnp.cos(angle)])
     pos = state.agent_pos
-    # World point of each row's column-coordinate origin (the centre column): [H, 2].
-    base = pos[None, :] + _ROW_AHEAD[:, None] * ahead[None, :]
-    right_per_column = right / PIXELS_PER_UNIT
+    chargers = _word_pixels(_rect_bits(state.chargers, state.charger_mask, pos, ahead, right))
+    solids = _word_pixels(_rect_bits(state.solids, state.solid_mask, pos, ahead, right))
+    dirt = _dirt_codes(state.dirt, pos, ahead, right)
 
-    chargers = _rect_bits(state.chargers, state.charger_mask, base, right_per_column)
-    solids = _rect_bits(state.solids, state.solid_mask, base, right_per_column)
-
-    rings = _disc_columns(state.dirt, DIRT_RING_RADII, pos, ahead, right)
-    outer, middle, inner = (_span_bits(lo, hi) for lo, hi in rings)  # [H, N, W] each
-    dirt = jnp.zeros((OBS_SIZE, NUM_WORDS), jnp.int32)
-    dirt_white = jnp.zeros((OBS_SIZE, NUM_WORDS), jnp.int32)
-    for i in range(state.dirt.shape[0]):
-        dirt = dirt | outer[:, i]
-        dirt_white = (dirt_white & ~outer[:, i]) | (middle[:, i] & ~inner[:, i])
-
-    ((body_lo, body_hi),) = _disc_columns(pos[None, :], (AGENT_RADIUS,), pos, ahead, right)
-    marker_centre = pos + MARKER_AHEAD * ahead
-    ((mark_lo, mark_hi),) = _disc_columns(
-        marker_centre[None, :], (MARKER_RADIUS,), pos, ahead, right
-    )
-    body = _span_bits(body_lo[:, 0], body_hi[:, 0])
-    marker = _span_bits(mark_lo[:, 0], mark_hi[:, 0])
-
-    # Exclusive layers, topmost first; dirt shows white where its white ring is on top.
-    black = (solids | (dirt & ~dirt_white)) & ~body & ~marker
-    gray = chargers & ~dirt & ~solids & ~body & ~marker
-    agent = body & ~marker
-    return _compose(
-        (marker, agent, black, gray),
-        (
-            jnp.uint8(GRAY_MARKER),
-            agent_gray(state.energy),
-            jnp.uint8(GRAY_SOLID),
-            jnp.uint8(GRAY_CHARGER),
-        ),
-    )
-
-
-def _compose(layers: tuple[jax.Array, ...], levels: tuple[jax.Array, ...]) -> jax.Array:
-    """Expand exclusive per-row layer words [H, W] into the image [H, W * 25, 1] uint8."""
-    column = jnp.arange(OBS_SIZE, dtype=jnp.int32)
-    bit = column % WORD_BITS
-    image = jnp.full((OBS_SIZE, OBS_SIZE), GRAY_FLOOR, jnp.uint8)
-    for words, level in zip(layers, levels, strict=True):
-        per_pixel = jnp.repeat(words, WORD_BITS, axis=-1)
-        image = jnp.where(((per_pixel >> bit) & 1) == 1, level, image)
+    # Drawing order, later on top.
+    image = jnp.where(chargers, jnp.uint8(GRAY_CHARGER), jnp.uint8(GRAY_FLOOR))
+    dirt_level = jnp.where((dirt & 1) == 1, jnp.uint8(GRAY_FLOOR), jnp.uint8(GRAY_DIRT))
+    image = jnp.where(dirt > 0, dirt_level, image)
+    image = jnp.where(solids, jnp.uint8(GRAY_SOLID), image)
+    image = jnp.where(_BODY_PIXELS, agent_gray(state.energy), image)
+    image = jnp.where(_MARKER_PIXELS, jnp.uint8(GRAY_MARKER), image)
     return image[:, :, None]
