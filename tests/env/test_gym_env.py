@@ -9,13 +9,15 @@ import re
 import warnings
 
 import gymnasium
+import jax
 import mo_gymnasium
 import numpy as np
 import pytest
+from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import modqn  # noqa: F401  (registers the envs)
-from modqn.env import make_state
+from modqn.env import Cleaner, make_state, render_observation
 from modqn.env.gym_env import CleanerEnv, CleanerScalarEnv, InvalidActionError
 
 # check_env warns once, by design, whenever it is given a wrapped env; MO-Gymnasium's own tests
@@ -269,3 +271,47 @@ def test_parameter_overrides():
     assert env.unwrapped.params.max_chargers == 3 and env.unwrapped.params.max_steps == 10
     with pytest.raises(TypeError, match="unknown Cleaner parameter"):
         CleanerEnv(max_charger=3)
+
+
+def test_same_numbers_as_the_jax_core_driven_with_the_same_keys():
+    # The adapter's key stream: one key per reset from np_random, split once per reset and step.
+    core = Cleaner()
+    reset, step = jax.jit(core.reset), jax.jit(core.step)
+
+    def assert_same_state(env_state, core_state):
+        for got, want in zip(jax.tree.leaves(env_state), jax.tree.leaves(core_state), strict=True):
+            assert np.asarray(got).dtype == np.asarray(want).dtype
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+    for overrides in ({}, {"max_steps": 25, "max_chargers": 3, "speed": 0.3}):
+        env = CleanerEnv(**overrides)
+        rng, _ = seeding.np_random(11)
+        actions = np.random.default_rng(1).integers(0, 3, 120)
+        ended, episodes = True, 0
+        for t, a in enumerate(actions):
+            if ended or t == 60:  # a new episode: a random layout, or a given state at t = 60
+                key = jax.random.PRNGKey(rng.integers(0, 2**32, dtype=np.uint32))
+                if t == 60:
+                    obs, _ = env.reset(options={"state": charger_state()})
+                    state = charger_state()
+                    obs_ref = render_observation(state)
+                else:
+                    obs, _ = env.reset(seed=11) if t == 0 else env.reset()
+                    key, subkey = jax.random.split(key)
+                    obs_ref, state = reset(subkey, env.params)
+                np.testing.assert_array_equal(obs, obs_ref)
+                assert_same_state(env.state, state)
+                episodes += 1
+            key, subkey = jax.random.split(key)
+            obs_ref, state, reward_ref, terminated_ref, truncated_ref, _ = step(
+                subkey, state, np.int32(a), env.params
+            )
+            obs, reward, terminated, truncated, info = env.step(int(a))
+            np.testing.assert_array_equal(obs, obs_ref)
+            assert reward.dtype == np.float32
+            np.testing.assert_array_equal(reward, np.asarray(reward_ref))
+            assert (terminated, truncated) == (bool(terminated_ref), bool(truncated_ref))
+            assert info == {"energy": float(state.energy), "time": int(state.time)}
+            assert_same_state(env.state, state)
+            ended = terminated or truncated
+        assert episodes == (2 if not overrides else 6)  # max_steps=25: ends at 25, 50, 85, 110

@@ -5,47 +5,100 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
+from jax import lax
 
 from modqn.env import Cleaner, EnvParams, EnvState, render_observation
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
+from modqn.env.packing import pack, unpack
 from modqn.env.viewer import compose_frame
 
 _ENV = Cleaner()
+_OBS_BYTES = OBS_SIZE * OBS_SIZE
 
 
 def _facts(state: EnvState, reward: jax.Array, terminated: jax.Array, truncated: jax.Array):
-    """What the host reads after a step, packed into one float32 [7] array (one transfer):
+    """What the host reads after a step, packed into one float32 [7] array:
     reward (3), terminated, truncated, energy, time (exact in float32 far beyond 2000 steps)."""
     flags = jnp.stack([terminated, truncated, state.energy, state.time]).astype(jnp.float32)
     return jnp.concatenate([reward.astype(jnp.float32), flags])
 
 
-# Module-level jitted functions: every adapter instance shares their compilations (the
-# params are traced arguments, so instances with different rules share them too).
-@jax.jit
-def _reset(key: jax.Array, params: EnvParams):
-    key, subkey = jax.random.split(key)
-    obs, state = _ENV.reset(subkey, params)
-    return key, state, obs, _facts(state, jnp.zeros(NUM_OBJECTIVES), False, False)
+def _output(obs: jax.Array, facts: jax.Array) -> jax.Array:
+    """The observation's bytes, then the facts' float32 bytes: uint8 [2500 + 28], one transfer."""
+    facts_bytes = lax.bitcast_convert_type(facts, jnp.uint8).reshape(-1)
+    return jnp.concatenate([obs.reshape(-1), facts_bytes])
+
+
+class _Jitted(NamedTuple):
+    """The jitted reset and step of one `EnvParams` value, baked in as constants.
+
+    The key and state travel as one packed uint32 vector (`modqn.env.packing`), so a step
+    moves two arrays in and two out: dispatch, not compute, dominates a batch of one.
+    """
+
+    reset: Callable[[jax.Array], tuple[jax.Array, jax.Array]]
+    step: Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
+
+
+def _make_jitted(params: EnvParams) -> _Jitted:
+    def constants() -> EnvParams:
+        # Arrays, not Python numbers: arithmetic on the rules stays float32 / int32 (and weakly
+        # typed) as when they were traced arguments, so the results are the same bits.
+        return jax.tree.map(jnp.asarray, params)
+
+    @jax.jit
+    def reset(key: jax.Array):
+        key, subkey = jax.random.split(key)
+        obs, state = _ENV.reset(subkey, constants())
+        return pack(key, state), _output(
+            obs, _facts(state, jnp.zeros(NUM_OBJECTIVES), False, False)
+        )
+
+    @jax.jit
+    def step(packed: jax.Array, action: jax.Array):
+        key, state = unpack(packed)
+        key, subkey = jax.random.split(key)
+        obs, state, reward, terminated, truncated, _ = _ENV.step(subkey, state, action, constants())
+        return pack(key, state), _output(obs, _facts(state, reward, terminated, truncated))
+
+    return _Jitted(reset, step)
+
+
+def _params_id(params: EnvParams) -> tuple:
+    """A hashable form of `params` that tells apart every value and dtype of its leaves."""
+    leaves, treedef = jax.tree.flatten(params)
+    return (treedef,) + tuple(
+        (type(x), np.asarray(x).dtype.str, np.shape(x), np.asarray(x).tobytes()) for x in leaves
+    )
+
+
+_JITTED: dict[tuple, _Jitted] = {}
+
+
+def _jitted_for(params: EnvParams) -> _Jitted:
+    """The compiled functions of `params`, shared by every adapter with the same rules."""
+    key = _params_id(params)
+    if key not in _JITTED:
+        _JITTED[key] = _make_jitted(params)
+    return _JITTED[key]
 
 
 @jax.jit
-def _step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
-    key, subkey = jax.random.split(key)
-    obs, state, reward, terminated, truncated, _ = _ENV.step(subkey, state, action, params)
-    return key, state, obs, _facts(state, reward, terminated, truncated)
+def _observe(key: jax.Array, state: EnvState):
+    return pack(key, state), _output(
+        render_observation(state), _facts(state, jnp.zeros(NUM_OBJECTIVES), False, False)
+    )
 
 
-@jax.jit
-def _observe(state: EnvState):
-    return render_observation(state), _facts(state, jnp.zeros(NUM_OBJECTIVES), False, False)
+_unpack = jax.jit(unpack)
 
 
 # Per-objective reward bounds (ca, fc, rg); cleaning counts the dirt items touched in one step.
@@ -169,7 +222,7 @@ class CleanerEnv(gym.Env):
                 f"unknown Cleaner parameter(s) {unknown}; EnvParams has {sorted(fields)}"
             )
         self.params = params.replace(**param_overrides) if param_overrides else params
-        self._params_on_device = jax.device_put(self.params)
+        self._jitted = _jitted_for(self.params)
         self.render_mode = render_mode
         self.render_size = int(render_size)
         self.observation_space = spaces.Box(0, 255, (OBS_SIZE, OBS_SIZE, 1), np.uint8)
@@ -177,8 +230,8 @@ class CleanerEnv(gym.Env):
         self.reward_space = spaces.Box(REWARD_LOW, REWARD_HIGH, dtype=np.float32)
         self.decision_values: np.ndarray | None = None
         self.priorities: np.ndarray | None = None
-        self._key: jax.Array | None = None
-        self._state: EnvState | None = None
+        self._packed: jax.Array | None = None  # uint32: the PRNG key and the EnvState
+        self._state: EnvState | None = None  # unpacked from _packed on demand
         self._obs: np.ndarray | None = None
         self._energy, self._time = 0.0, 0
         self._window = None
@@ -187,6 +240,8 @@ class CleanerEnv(gym.Env):
     @property
     def state(self) -> EnvState | None:
         """The current `EnvState` (None before the first reset)."""
+        if self._state is None and self._packed is not None:
+            self._state = _unpack(self._packed)[1]
         return self._state
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -194,35 +249,35 @@ class CleanerEnv(gym.Env):
         key = jax.random.PRNGKey(self.np_random.integers(0, 2**32, dtype=np.uint32))
         given = (options or {}).get("state")
         if given is None:
-            self._key, self._state, obs, facts = _reset(key, self._params_on_device)
+            self._packed, out = self._jitted.reset(key)
         else:
             if not isinstance(given, EnvState):
                 raise TypeError(f"options['state'] must be an EnvState, got {type(given).__name__}")
-            self._key, self._state = key, jax.tree.map(jnp.asarray, given)
-            obs, facts = _observe(self._state)
-        self._read(obs, facts)
+            self._packed, out = _observe(key, jax.tree.map(jnp.asarray, given))
+        self._state = None
+        self._read(out)
         if self.render_mode == "human":
             self._render_human()
         return self._obs.copy(), self._info()
 
     def step(self, action):
-        if self._state is None:
+        if self._packed is None:
             raise gym.error.ResetNeeded(
                 "CleanerEnv.step was called before reset: call env.reset(seed=...) first"
             )
         a = _validate_action(action)
-        self._key, self._state, obs, facts = _step(
-            self._key, self._state, np.int32(a), self._params_on_device
-        )
-        facts = self._read(obs, facts)
+        self._packed, out = self._jitted.step(self._packed, np.int32(a))
+        self._state = None
+        facts = self._read(out)
         if self.render_mode == "human":
             self._render_human()
         reward, info = self._reward_info(facts[:NUM_OBJECTIVES].copy())
         return self._obs.copy(), reward, bool(facts[3]), bool(facts[4]), info
 
-    def _read(self, obs: jax.Array, facts: jax.Array) -> np.ndarray:
-        obs, facts = jax.device_get((obs, facts))
-        self._obs = np.array(obs, dtype=np.uint8)
+    def _read(self, out: jax.Array) -> np.ndarray:
+        out = np.asarray(jax.device_get(out))
+        self._obs = out[:_OBS_BYTES].reshape(OBS_SIZE, OBS_SIZE, 1).copy()
+        facts = out[_OBS_BYTES:].view(np.float32)
         self._energy, self._time = float(facts[5]), int(facts[6])
         return facts
 
@@ -239,7 +294,7 @@ class CleanerEnv(gym.Env):
                 "pass render_mode='rgb_array' or 'human' to the constructor"
             )
             return None
-        if self._state is None:
+        if self._packed is None:
             raise gym.error.ResetNeeded("CleanerEnv.render was called before reset")
         if self.render_mode == "rgb_array":
             return self._frame()
@@ -247,7 +302,7 @@ class CleanerEnv(gym.Env):
 
     def _frame(self) -> np.ndarray:
         return compose_frame(
-            jax.device_get(self._state),
+            jax.device_get(self.state),
             self._obs,
             self.decision_values,
             self.priorities,
@@ -287,23 +342,22 @@ class CleanerEnv(gym.Env):
             self._window = None
             self._clock = None
 
-    # Pickling: JAX arrays travel as numpy; a pygame window does not travel (reopened on render).
+    # Pickling: the packed key and state travel as numpy; a pygame window does not travel
+    # (it reopens on render).
     def __getstate__(self) -> dict[str, Any]:
         d = self.__dict__.copy()
-        d["_params_on_device"] = None
+        d["_jitted"] = None
         d["_window"] = None
         d["_clock"] = None
-        d["_key"] = None if self._key is None else np.asarray(jax.device_get(self._key))
-        d["_state"] = None if self._state is None else jax.device_get(self._state)
+        d["_packed"] = None if self._packed is None else np.asarray(jax.device_get(self._packed))
+        d["_state"] = None
         return d
 
     def __setstate__(self, d: dict[str, Any]) -> None:
         self.__dict__.update(d)
-        self._params_on_device = jax.device_put(self.params)
-        if self._key is not None:
-            self._key = jnp.asarray(self._key)
-        if self._state is not None:
-            self._state = jax.tree.map(jnp.asarray, self._state)
+        self._jitted = _jitted_for(self.params)
+        if self._packed is not None:
+            self._packed = jnp.asarray(self._packed)
 
 
 class CleanerScalarEnv(CleanerEnv):
