@@ -55,15 +55,19 @@ def _assign(
 ) -> tuple[jax.Array, jax.Array]:
     """Give the k-th point still to do the k-th free candidate; returns (points, still todo).
 
-    Scatter- and gather-free (both are slow on CPU under vmap): a one-hot [N, K] match of each
-    point's rank among the points to do against each free candidate's rank among the free.
+    Scatter- and gather-free (both are slow on CPU under vmap): each point's rank among the
+    points to do is matched against each free candidate's rank among the free, one candidate
+    at a time (elementwise over the points; a reduction over candidates would be
+    materialised on XLA's CPU backend).
     """
-    point_rank = jnp.cumsum(todo) - 1  # [N]
-    free_rank = jnp.where(free, jnp.cumsum(free) - 1, -1)  # [K]
-    match = todo[:, None] & (point_rank[:, None] == free_rank[None, :])  # [N, K]
-    placed = jnp.any(match, axis=-1)
-    picked = jnp.sum(jnp.where(match[:, :, None], candidates[None, :, :], 0.0), axis=1)
-    return jnp.where(placed[:, None], picked, points), todo & ~placed
+    point_rank = jnp.where(todo, jnp.cumsum(todo) - 1, -1)  # [N]
+    free_rank = jnp.where(free, jnp.cumsum(free) - 1, -2)  # [K]
+    placed = jnp.zeros_like(todo)
+    for k in range(candidates.shape[0]):
+        match = point_rank == free_rank[k]
+        points = jnp.where(match[:, None], candidates[k], points)
+        placed = placed | match
+    return points, todo & ~placed
 
 
 def sample_free_points(

@@ -29,9 +29,11 @@ CENTRE_COLUMN = OBS_SIZE / 2 - 0.5  # column coordinate of the agent's centre (2
 _ROW_AHEAD = (OBS_SIZE - 0.5 - jnp.arange(OBS_SIZE, dtype=jnp.float32)) / PIXELS_PER_UNIT
 """v of each row: how far ahead of the agent's centre its pixel centres lie, [H]."""
 _AXIS_EPS = 1e-20  # |direction component| below this counts as axis-aligned
-DIRT_PATCH = 7
-"""Rows and columns of pixels one dirt item can cover: a disc of radius 3 pixels."""
-_CANVAS_MARGIN = 8  # dirt canvas margin: every patch that can touch the view fits inside
+DIRT_REACH = 7
+"""Rows (and columns) of pixels one dirt item can cover: a disc of radius 3 pixels."""
+DIRT_PATCH = 8  # each item's patch, one row and column wider: 64 codes vectorise better
+_CANVAS_MARGIN = DIRT_REACH - 1  # before the view: a visible patch starts at row -6 or later
+_CANVAS_SIZE = _CANVAS_MARGIN + OBS_SIZE + DIRT_PATCH - 1  # and ends at row 56 or earlier
 GRAY_DIRT = GRAY_SOLID  # the dirt's black discs
 
 
@@ -94,7 +96,7 @@ def _dirt_codes(dirt: jax.Array, pos: jax.Array, ahead: jax.Array, right: jax.Ar
 
     Pixels inside item i's outer disc get the code 2 (i + 1) + (1 if in its white ring), all
     others 0, so the maximum over items is the topmost one (later items on top). Each item
-    writes only the 7 x 7 patch of pixels its disc can cover (radius 3 pixels), by one
+    writes only the 7 x 7 pixels its disc can cover (radius 3 pixels; in an 8 x 8 patch), by one
     scatter-max into a canvas with a margin; an item whose patch misses the view writes
     nothing. Squared pixel distances are compared to the squared radii in pixels.
     """
@@ -107,25 +109,27 @@ def _dirt_codes(dirt: jax.Array, pos: jax.Array, ahead: jax.Array, right: jax.Ar
     steps = jnp.arange(DIRT_PATCH, dtype=jnp.float32)
     dr2 = (first_row[:, None] + steps - centre_row[:, None]) ** 2  # [N, P]
     dc2 = (first_col[:, None] + steps - centre_col[:, None]) ** 2
-    d2 = dr2[:, :, None] + dc2[:, None, :]  # [N, P, P]
+    n = dirt.shape[0]
+    d2 = (dr2[:, :, None] + dc2[:, None, :]).reshape(n, DIRT_PATCH**2)  # flat: one vector loop
     outer, middle, inner = ((rho * PIXELS_PER_UNIT) ** 2 for rho in DIRT_RING_RADII)
-    number = jnp.arange(1, dirt.shape[0] + 1, dtype=jnp.int32)[:, None, None]
+    number = jnp.arange(1, n + 1, dtype=jnp.int32)[:, None]
     white = (d2 <= middle) & (d2 > inner)
     code = jnp.where(d2 <= outer, 2 * number + white, 0).astype(jnp.uint8)
+    code = code.reshape(n, DIRT_PATCH, DIRT_PATCH)
 
-    size = OBS_SIZE + 2 * _CANVAS_MARGIN
     visible = (
-        (first_row > -DIRT_PATCH)
+        (first_row > -DIRT_REACH)
         & (first_row < OBS_SIZE)
-        & (first_col > -DIRT_PATCH)
+        & (first_col > -DIRT_REACH)
         & (first_col < OBS_SIZE)
     )
     corner = jnp.stack([first_row, first_col], axis=-1).astype(jnp.int32) + _CANVAS_MARGIN
-    corner = jnp.where(visible[:, None], corner, size)  # out of bounds: the patch is dropped
+    corner = jnp.where(visible[:, None], corner, _CANVAS_SIZE)  # out of bounds: dropped
     numbers = lax.ScatterDimensionNumbers(
         update_window_dims=(1, 2), inserted_window_dims=(), scatter_dims_to_operand_dims=(0, 1)
     )
-    canvas = lax.scatter_max(jnp.zeros((size, size), jnp.uint8), corner, code, numbers, mode="drop")
+    canvas = jnp.zeros((_CANVAS_SIZE, _CANVAS_SIZE), jnp.uint8)
+    canvas = lax.scatter_max(canvas, corner, code, numbers, mode="drop")
     view = slice(_CANVAS_MARGIN, _CANVAS_MARGIN + OBS_SIZE)
     return canvas[view, view]
 
@@ -143,9 +147,16 @@ _BODY_PIXELS = _fixed_disc(0.0, AGENT_RADIUS) & ~_MARKER_PIXELS
 
 
 def _word_pixels(words: jax.Array) -> jax.Array:
-    """Row bitmask words [H, NUM_WORDS] -> [H, W] bool."""
-    bit = jnp.arange(OBS_SIZE, dtype=jnp.int32) % WORD_BITS
-    return ((jnp.repeat(words, WORD_BITS, axis=-1) >> bit) & 1) == 1
+    """Row bitmask words [H, NUM_WORDS] -> [H, W] int32 bits (0 or 1).
+
+    Each column picks its word with a select rather than `jnp.repeat`: on XLA's CPU backend
+    that, and staying in int32, lets the whole per-pixel composition vectorise.
+    """
+    column = jnp.arange(OBS_SIZE, dtype=jnp.int32)
+    word = words[:, 0:1]
+    for w in range(1, NUM_WORDS):
+        word = jnp.where(column // WORD_BITS == w, words[:, w : w + 1], word)
+    return (word >> (column % WORD_BITS)) & 1
 
 
 def render_observation(state: EnvState) -> jax.Array:
@@ -166,13 +177,12 @@ def render_observation(state: EnvState) -> jax.Array:
     pos = state.agent_pos
     chargers = _word_pixels(_rect_bits(state.chargers, state.charger_mask, pos, ahead, right))
     solids = _word_pixels(_rect_bits(state.solids, state.solid_mask, pos, ahead, right))
-    dirt = _dirt_codes(state.dirt, pos, ahead, right)
+    dirt = _dirt_codes(state.dirt, pos, ahead, right).astype(jnp.int32)
 
-    # Drawing order, later on top.
-    image = jnp.where(chargers, jnp.uint8(GRAY_CHARGER), jnp.uint8(GRAY_FLOOR))
-    dirt_level = jnp.where((dirt & 1) == 1, jnp.uint8(GRAY_FLOOR), jnp.uint8(GRAY_DIRT))
-    image = jnp.where(dirt > 0, dirt_level, image)
-    image = jnp.where(solids, jnp.uint8(GRAY_SOLID), image)
-    image = jnp.where(_BODY_PIXELS, agent_gray(state.energy), image)
-    image = jnp.where(_MARKER_PIXELS, jnp.uint8(GRAY_MARKER), image)
+    # Drawing order, later on top; gray levels in int32 until the end (see `_word_pixels`).
+    image = jnp.where(chargers == 1, GRAY_CHARGER, GRAY_FLOOR)
+    image = jnp.where(dirt > 0, jnp.where((dirt & 1) == 1, GRAY_FLOOR, GRAY_DIRT), image)
+    image = jnp.where(solids == 1, GRAY_SOLID, image)
+    image = jnp.where(_BODY_PIXELS, agent_gray(state.energy).astype(jnp.int32), image)
+    image = jnp.where(_MARKER_PIXELS, GRAY_MARKER, image).astype(jnp.uint8)
     return image[:, :, None]
