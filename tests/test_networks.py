@@ -8,13 +8,7 @@ import numpy as np
 import pytest
 
 from modqn.config import NetworkConfig
-from modqn.networks import (
-    count_flops,
-    feature_map_sizes,
-    im2col_conv,
-    make_network,
-    num_features,
-)
+from modqn.networks import count_flops, feature_map_sizes, make_network, num_features
 
 
 def _obs(batch, seed=0):
@@ -66,24 +60,6 @@ def test_param_format():
     shared = _network(trunk="shared").init(jax.random.key(0))
     assert set(shared) == {"trunk", "heads"} and len(shared["heads"]) == 3
     assert set(shared["heads"][0]) == {"network", "scaling"}
-
-
-@pytest.mark.parametrize("padding", ["SAME", "VALID"])
-@pytest.mark.parametrize(("kernel", "stride"), [(8, 4), (4, 2), (3, 1)])
-def test_im2col_conv_matches_lax(padding, kernel, stride):
-    rng = np.random.default_rng(1)
-    x = jnp.asarray(rng.normal(size=(2, 13, 13, 3)), jnp.float32)
-    w = jnp.asarray(rng.normal(size=(kernel, kernel, 3, 5)), jnp.float32)
-    b = jnp.asarray(rng.normal(size=(5,)), jnp.float32)
-    expected = (
-        jax.lax.conv_general_dilated(
-            x, w, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC")
-        )
-        + b
-    )
-    np.testing.assert_allclose(
-        im2col_conv(x, w, b, (stride, stride), padding), expected, rtol=1e-4, atol=1e-4
-    )
 
 
 @pytest.mark.parametrize(

@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import chex
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from modqn.config import NetworkConfig
+from modqn.conv import Im2colConv, LaxConv, conv2d, layer_conv
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
 from modqn.scalarization import scaled_decision_value
 
@@ -37,141 +36,6 @@ class NetworkOutput(NamedTuple):
     q: jax.Array  # [O, B, A] Q_i(s, a)
     decision_value: jax.Array  # [O, B] raw decision value D_i(s)
     scaled_decision_value: jax.Array  # [O, B] d_i = sigmoid(w_i * (D_i + b_i)) in (0, 1)
-
-
-def im2col_conv(
-    x: jax.Array, kernel: jax.Array, bias: jax.Array, strides: Sequence[int], padding: str
-) -> jax.Array:
-    """2-D convolution as strided-slice patches times one matmul; same maths as `nn.Conv`.
-
-    x [B, H, W, C], kernel [KH, KW, C, F], bias [F] -> [B, OH, OW, F].
-    """
-    kh, kw, cin, cout = kernel.shape
-    sh, sw = strides
-    pads = lax.padtype_to_pads(x.shape[1:3], (kh, kw), (sh, sw), padding)
-    x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
-    oh = (x.shape[1] - kh) // sh + 1
-    ow = (x.shape[2] - kw) // sw + 1
-    if (sh, sw) != (1, 1) and kh % sh == 0 and kw % sw == 0:
-        # Space-to-depth: a KxK stride-s convolution is a (K/s)x(K/s) stride-1 convolution of
-        # the image folded into sxs blocks, so far fewer slices (conv0: 4 instead of 64).
-        batch = x.shape[0]
-        bh, bw = oh - 1 + kh // sh, ow - 1 + kw // sw
-        x = x[:, : bh * sh, : bw * sw, :].reshape(batch, bh, sh, bw, sw, cin)
-        x = x.transpose(0, 1, 3, 2, 4, 5).reshape(batch, bh, bw, sh * sw * cin)
-        kernel = kernel.reshape(kh // sh, sh, kw // sw, sw, cin, cout)
-        kernel = kernel.transpose(0, 2, 1, 3, 4, 5).reshape(kh // sh, kw // sw, -1, cout)
-        kh, kw, cin, sh, sw = kh // sh, kw // sw, sh * sw * cin, 1, 1
-    patches = [
-        x[:, i : i + sh * (oh - 1) + 1 : sh, j : j + sw * (ow - 1) + 1 : sw, :]
-        for i in range(kh)
-        for j in range(kw)
-    ]
-    # Feature order (i, j, c) matches kernel.reshape(KH * KW * C, F).
-    patches = jnp.concatenate(patches, axis=-1)
-    return patches @ kernel.reshape(kh * kw * cin, cout) + bias
-
-
-def _unrolled_vmap(function: Callable) -> Callable:
-    """`function`, except that `jax.vmap` of it calls it once per element (a Python loop)."""
-    custom = jax.custom_batching.custom_vmap(function)
-
-    @custom.def_vmap
-    def rule(axis_size, in_batched, *args):
-        outs = [
-            function(
-                *(arg[i] if batched else arg for arg, batched in zip(args, in_batched, strict=True))
-            )
-            for i in range(axis_size)
-        ]
-        out = jax.tree.map(lambda *leaves: jnp.stack(leaves), *outs)
-        return out, jax.tree.map(lambda _: True, out)
-
-    return custom
-
-
-@functools.cache
-def _lax_conv(strides: tuple[int, int], padding: str) -> Callable:
-    """lax's convolution (x, kernel, bias) -> [B, OH, OW, F], forward and gradients unrolled
-    under `jax.vmap`: vmapping lax's convolution over kernels (seeds) makes it a grouped
-    convolution, which XLA's CPU backend runs several times slower than one per seed."""
-
-    def forward(x, kernel, bias):
-        dimension_numbers = ("NHWC", "HWIO", "NHWC")
-        out = lax.conv_general_dilated(
-            x, kernel, strides, padding, dimension_numbers=dimension_numbers
-        )
-        return out + bias
-
-    def backward(x, kernel, bias, g):
-        return jax.vjp(forward, x, kernel, bias)[1](g)
-
-    forward_unrolled, backward_unrolled = _unrolled_vmap(forward), _unrolled_vmap(backward)
-
-    @jax.custom_vjp
-    def conv(x, kernel, bias):
-        return forward_unrolled(x, kernel, bias)
-
-    conv.defvjp(
-        lambda *args: (forward_unrolled(*args), args),
-        lambda args, g: backward_unrolled(*args, g),
-    )
-    return conv
-
-
-def conv2d(
-    x: jax.Array,
-    kernel: jax.Array,
-    bias: jax.Array,
-    strides: Sequence[int],
-    padding: str,
-    conv: str,
-) -> jax.Array:
-    """`nn.Conv`'s maths on explicit parameters: `im2col_conv` for conv "im2col", else lax's
-    convolution (unrolled under `jax.vmap`)."""
-    if conv == "im2col":
-        return im2col_conv(x, kernel, bias, strides, padding)
-    return _lax_conv(tuple(strides), padding)(x, kernel, bias)
-
-
-class LaxConv(nn.Module):
-    """Drop-in for `nn.Conv` (same parameters) whose convolution is unrolled under vmap."""
-
-    features: int
-    kernel_size: tuple[int, int]
-    strides: tuple[int, int]
-    padding: str
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        shape = (*self.kernel_size, x.shape[-1], self.features)
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
-        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return conv2d(x, kernel, bias, self.strides, self.padding, "lax")
-
-
-class Im2colConv(nn.Module):
-    """Drop-in for `nn.Conv` (same parameter names, shapes and initialisers)."""
-
-    features: int
-    kernel_size: tuple[int, int]
-    strides: tuple[int, int]
-    padding: str
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        shape = (*self.kernel_size, x.shape[-1], self.features)
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
-        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return im2col_conv(x, kernel, bias, self.strides, self.padding)
-
-
-def layer_conv(conv: str, stride: int) -> str:
-    """The kernel of one layer: "mixed" is lax's convolution for the strided layers and
-    im2col for the stride-1 layer (whose input gradient lax's convolution computes slowly)."""
-    if conv == "mixed":
-        return "lax" if stride > 1 else "im2col"
-    return conv
 
 
 class Torso(nn.Module):

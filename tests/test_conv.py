@@ -1,0 +1,73 @@
+"""Tests for the convolution kernels: every one computes `nn.Conv`'s maths."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from modqn.conv import conv2d, im2col_conv, layer_conv
+
+
+def _lax(x, w, b, stride, padding):
+    numbers = ("NHWC", "HWIO", "NHWC")
+    return (
+        jax.lax.conv_general_dilated(x, w, (stride, stride), padding, dimension_numbers=numbers) + b
+    )
+
+
+def _inputs(kernel, seeds=None, seed=1):
+    rng = np.random.default_rng(seed)
+    lead = () if seeds is None else (seeds,)
+    x = jnp.asarray(rng.normal(size=(*lead, 2, 13, 13, 3)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(*lead, kernel, kernel, 3, 5)), jnp.float32)
+    b = jnp.asarray(rng.normal(size=(*lead, 5)), jnp.float32)
+    return x, w, b
+
+
+@pytest.mark.parametrize("padding", ["SAME", "VALID"])
+@pytest.mark.parametrize(("kernel", "stride"), [(8, 4), (4, 2), (3, 1)])
+def test_im2col_conv_matches_lax(padding, kernel, stride):
+    x, w, b = _inputs(kernel)
+    np.testing.assert_allclose(
+        im2col_conv(x, w, b, (stride, stride), padding),
+        _lax(x, w, b, stride, padding),
+        rtol=1e-4,
+        atol=1e-4,
+    )
+
+
+@pytest.mark.parametrize("conv", ["im2col", "lax"])
+@pytest.mark.parametrize("padding", ["SAME", "VALID"])
+@pytest.mark.parametrize(("kernel", "stride"), [(8, 4), (3, 1)])
+def test_gradients_match_lax(conv, padding, kernel, stride):
+    x, w, b = _inputs(kernel)
+
+    def loss(fn):
+        return lambda *p: jnp.sum(jnp.sin(fn(*p)))
+
+    ours = jax.grad(
+        loss(lambda x, w, b: conv2d(x, w, b, (stride, stride), padding, conv)), (0, 1, 2)
+    )
+    reference = jax.grad(loss(lambda x, w, b: _lax(x, w, b, stride, padding)), (0, 1, 2))
+    for got, want in zip(ours(x, w, b), reference(x, w, b), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_lax_conv_vmapped_over_seeds_equals_each_seed():
+    x, w, b = _inputs(4, seeds=3)
+
+    def f(x, w, b):
+        return conv2d(x, w, b, (2, 2), "VALID", "lax")
+
+    def g(x, w, b):
+        return jax.grad(lambda w: jnp.sum(f(x, w, b) ** 2))(w)
+
+    out, grads = jax.jit(jax.vmap(f))(x, w, b), jax.jit(jax.vmap(g))(x, w, b)
+    for i in range(3):
+        np.testing.assert_allclose(out[i], _lax(x[i], w[i], b[i], 2, "VALID"), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(grads[i], g(x[i], w[i], b[i]), rtol=1e-5, atol=1e-4)
+
+
+def test_mixed_is_lax_for_strided_layers_and_im2col_for_stride_one():
+    assert [layer_conv("mixed", s) for s in (4, 2, 1)] == ["lax", "lax", "im2col"]
+    assert layer_conv("flax", 1) == "flax"
