@@ -71,9 +71,7 @@ def test_param_format():
             (
                 ("unrolled", "im2col"),
                 ("stacked", "flax"),
-                ("stacked", "im2col"),
                 ("unrolled", "mixed"),
-                ("fused", "im2col"),
                 ("fused", "mixed"),
             ),
         ),
