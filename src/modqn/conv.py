@@ -108,36 +108,22 @@ def conv2d(
     return _lax_conv(tuple(strides), padding)(x, kernel, bias)
 
 
-class LaxConv(nn.Module):
-    """Drop-in for `nn.Conv` (same parameters) whose convolution is unrolled under vmap."""
+class KernelConv(nn.Module):
+    """Drop-in for `nn.Conv` (same parameter names, shapes and initialisers) computed by
+    `conv2d` with `kernel` "lax" (unrolled under vmap) or "im2col"."""
 
     features: int
     kernel_size: tuple[int, int]
     strides: tuple[int, int]
     padding: str
+    kernel: str
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         shape = (*self.kernel_size, x.shape[-1], self.features)
         kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return conv2d(x, kernel, bias, self.strides, self.padding, "lax")
-
-
-class Im2colConv(nn.Module):
-    """Drop-in for `nn.Conv` (same parameter names, shapes and initialisers)."""
-
-    features: int
-    kernel_size: tuple[int, int]
-    strides: tuple[int, int]
-    padding: str
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        shape = (*self.kernel_size, x.shape[-1], self.features)
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
-        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return im2col_conv(x, kernel, bias, self.strides, self.padding)
+        return conv2d(x, kernel, bias, self.strides, self.padding, self.kernel)
 
 
 def layer_conv(conv: str, stride: int) -> str:

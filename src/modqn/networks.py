@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from modqn.config import NetworkConfig
-from modqn.conv import Im2colConv, LaxConv, conv2d, layer_conv
+from modqn.conv import KernelConv, conv2d, layer_conv
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
 from modqn.scalarization import scaled_decision_value
 
@@ -54,10 +54,11 @@ class Torso(nn.Module):
                 padding=self.padding,
                 name=f"conv{index}",
             )
-            module = {"flax": nn.Conv, "lax": LaxConv, "im2col": Im2colConv}[
-                layer_conv(self.conv, stride)
-            ]
-            x = nn.relu(module(**kwargs)(x))
+            kernel = layer_conv(self.conv, stride)
+            if kernel == "flax":
+                x = nn.relu(nn.Conv(**kwargs)(x))
+            else:
+                x = nn.relu(KernelConv(**kwargs, kernel=kernel)(x))
         return x.reshape(x.shape[0], -1)
 
 
