@@ -41,7 +41,7 @@ class _Jitted(NamedTuple):
     """The jitted reset and step of one `EnvParams` value, baked in as constants.
 
     The key and state travel as one packed uint32 vector (`modqn.env.packing`), so a step
-    moves two arrays in and two out: dispatch, not compute, dominates a batch of one.
+    moves two arrays in and two out instead of about thirty (each costs dispatch time).
     """
 
     reset: Callable[[jax.Array], tuple[jax.Array, jax.Array]]
