@@ -142,6 +142,28 @@ def test_start_within_reach_of_an_obstacle_is_pushed_out_on_the_first_step():
     assert _min_gap(state) >= 0.5 - 1e-5
 
 
+def test_a_batch_mixing_open_floor_walls_and_overlaps_moves_each_as_alone():
+    # The clip and projection stages are skipped where they change nothing; under vmap they
+    # run for the batch when any environment needs them. Each must still move as alone.
+    corner = WALL_X - REST_DISTANCE
+    states = [
+        _open([0.0, 0.0]),  # open floor: both stages skipped
+        _open([corner - 0.05, 0.0], angle=0.3),  # slides along the wall: clipped
+        _open([1.2, 0.0], angle=math.pi / 2, obstacles=[[0, 0, 1, 1]]),  # overlaps: projected
+        _open([corner - 0.3, corner - 0.3], angle=math.pi / 4),  # into a corner
+    ]
+    alone = [_step(jax.random.key(3), s, jnp.int32(1), PARAMS)[0].agent_pos for s in states]
+    batch = jax.tree.map(lambda *leaves: jnp.stack(leaves), *states)
+    keys = jnp.stack([jax.random.key(3)] * len(states))
+    step_batch = jax.jit(jax.vmap(transition, in_axes=(0, 0, None, None)))
+    together = step_batch(keys, batch, jnp.int32(1), PARAMS)[0].agent_pos
+    np.testing.assert_array_equal(np.asarray(together), np.stack(alone))
+    # A batch where no environment needs either stage skips both.
+    open_floor = jax.tree.map(lambda leaf: leaf[:1], batch)
+    moved = step_batch(keys[:1], open_floor, jnp.int32(1), PARAMS)[0].agent_pos
+    np.testing.assert_array_equal(np.asarray(moved[0]), np.asarray(alone[0]))
+
+
 def test_collision_penalty_while_touching_and_not_one_step_late():
     state = _open([WALL_X - 0.7, 0.0])
     state, facts = _run(state, [1, 1, 1])

@@ -14,6 +14,7 @@ from modqn.env.constants import (
 )
 from modqn.env.layout import RESPAWN_CANDIDATES, sample_free_points
 from modqn.env.types import EnvParams, EnvState
+from modqn.tree import where_leading
 
 CONTACT_DISTANCE = AGENT_RADIUS + CONTACT_SKIN
 """Touching a wall, obstacle or charger: centre-to-rectangle distance at most this ("Agent")."""
@@ -39,6 +40,31 @@ class StepFacts:
     collected: jax.Array  # [NUM_DIRT] bool, dirt items collected (and respawned) this step
 
 
+def _signed_distance(x, y, rect):
+    """`rect_distance` in components: point (x, y), rectangle columns (cx, cy, hx, hy), all
+    broadcasting elementwise -> (distance, normal_x, normal_y).
+
+    Written without reductions over the two axes: on one environment each reduction would be
+    a kernel of its own, and the unrolled collision passes would run hundreds of them.
+    """
+    cx, cy, hx, hy = rect
+    offset_x, offset_y = x - cx, y - cy
+    excess_x = jnp.abs(offset_x) - hx  # > 0 outside the slab |x - cx| <= hx
+    excess_y = jnp.abs(offset_y) - hy
+    outside_x, outside_y = jnp.maximum(excess_x, 0.0), jnp.maximum(excess_y, 0.0)
+    outside_norm = jnp.sqrt(outside_x * outside_x + outside_y * outside_y)
+    deepest = jnp.maximum(excess_x, excess_y)
+    is_outside = deepest > 0
+    distance = jnp.where(is_outside, outside_norm, deepest)
+    x_face = excess_x >= excess_y
+    safe_norm = jnp.maximum(outside_norm, 1e-12)
+    normal_x = jnp.where(is_outside, outside_x / safe_norm, jnp.where(x_face, 1.0, 0.0))
+    normal_y = jnp.where(is_outside, outside_y / safe_norm, jnp.where(x_face, 0.0, 1.0))
+    side_x = jnp.where(offset_x >= 0, 1.0, -1.0)
+    side_y = jnp.where(offset_y >= 0, 1.0, -1.0)
+    return distance, side_x * normal_x, side_y * normal_y
+
+
 def rect_distance(point: jax.Array, rects: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Signed distance from a point to each rectangle and the outward normal there.
 
@@ -46,21 +72,98 @@ def rect_distance(point: jax.Array, rects: jax.Array) -> tuple[jax.Array, jax.Ar
     normal points from the closest point of the rectangle to `point`; inside (distance < 0) it
     is the axis of the nearest face, so a centre inside a solid leaves by the shortest way.
     """
-    offset = point[None, :] - rects[:, :2]
-    side = jnp.where(offset >= 0, 1.0, -1.0)
-    excess = jnp.abs(offset) - rects[:, 2:]  # per axis: > 0 outside that slab
-    outside = jnp.maximum(excess, 0.0)
-    outside_norm = jnp.sqrt(jnp.sum(outside**2, axis=-1))
-    deepest = jnp.max(excess, axis=-1)
-    is_outside = deepest > 0
-    distance = jnp.where(is_outside, outside_norm, deepest)
-    face_axis = jnp.where(
-        excess[:, :1] >= excess[:, 1:], jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0])
-    )
-    normal = jnp.where(
-        is_outside[:, None], outside / jnp.maximum(outside_norm, 1e-12)[:, None], face_axis
-    )
-    return distance, side * normal
+    distance, normal_x, normal_y = _signed_distance(point[0], point[1], rects.T)
+    return distance, jnp.stack([normal_x, normal_y], axis=-1)
+
+
+def _skip_unless(needed: jax.Array, update, carry, *consts):
+    """`update(carry, *consts)` where `needed`, else `carry` unchanged.
+
+    On one environment this is a real branch, so most steps skip the work. Under vmap a
+    plain `lax.cond` would run `update` for every environment and select; the batching rule
+    here runs it (for the whole batch, then selects) only when some environment needs it.
+    `update` must take all its inputs as arguments (no closures over traced values).
+    """
+
+    @jax.custom_batching.custom_vmap
+    def gated(needed, carry, *consts):
+        return jax.lax.cond(needed, update, lambda carry, *_: carry, carry, *consts)
+
+    @gated.def_vmap
+    def gated_batched(axis_size, in_batched, needed, carry, *consts):
+        needed_batched, carry_batched, *consts_batched = in_batched
+
+        def batch(tree, batched):
+            return jax.tree.map(
+                lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
+                tree,
+                batched,
+            )
+
+        needed = batch(needed, needed_batched)
+        carry = batch(carry, carry_batched)
+        consts = [batch(c, b) for c, b in zip(consts, consts_batched, strict=True)]
+
+        def update_where_needed(carry, *consts):
+            return where_leading(needed, jax.vmap(update)(carry, *consts), carry)
+
+        out = jax.lax.cond(
+            jnp.any(needed), update_where_needed, lambda carry, *_: carry, carry, *consts
+        )
+        return out, jax.tree.map(lambda _: True, out)
+
+    return gated(needed, carry, *consts)
+
+
+def _clip_and_slide(displacement, pose, solids, solid_mask, friction):
+    """`move`'s clip passes (Gauss-Seidel over the solids) and its friction on one face.
+
+    displacement (dx, dy); pose (x, y, distance [R], normal_x [R], normal_y [R]) at the start.
+    """
+    x, y, distance, normal_x, normal_y = pose
+    num_solids = solids.shape[0]
+
+    def clip(k, carry):  # pass k // num_solids, solid k % num_solids
+        dx, dy, removed = carry
+        i = k % num_solids
+        d_n = dx * normal_x[i] + dy * normal_y[i]
+        allowed = REST_DISTANCE - distance[i]
+        after, _, _ = _signed_distance(x + dx, y + dy, tuple(solids[i]))
+        violated = solid_mask[i] & (after < REST_DISTANCE) & (d_n < allowed)
+        cut = jnp.where(violated, allowed - d_n, 0.0)
+        return dx + cut * normal_x[i], dy + cut * normal_y[i], removed.at[i].add(cut)
+
+    zeros = jnp.zeros(num_solids, jnp.float32)
+    dx, dy = displacement
+    dx, dy, removed = jax.lax.fori_loop(0, CLIP_PASSES * num_solids, clip, (dx, dy, zeros))
+    # Friction only when exactly one solid was in the way: a slide along one face, whose
+    # normal and removed motion are then the only non-zero terms of these sums.
+    contact = removed > 0
+    single = jnp.sum(contact) == 1
+    face_x = jnp.sum(jnp.where(contact, normal_x, 0.0))
+    face_y = jnp.sum(jnp.where(contact, normal_y, 0.0))
+    d_n = dx * face_x + dy * face_y
+    tangent_x, tangent_y = dx - d_n * face_x, dy - d_n * face_y
+    speed_t = jnp.sqrt(tangent_x * tangent_x + tangent_y * tangent_y)
+    braking = friction * jnp.sum(removed)
+    kept = jnp.maximum(speed_t - braking, 0.0) / jnp.maximum(speed_t, 1e-12)
+    dx = jnp.where(single, d_n * face_x + kept * tangent_x, dx)
+    dy = jnp.where(single, d_n * face_y + kept * tangent_y, dy)
+    return dx, dy
+
+
+def _project(point, solids, solid_mask):
+    """`move`'s final positional projection: (x, y) pushed to AGENT_RADIUS from each solid."""
+    num_solids = solids.shape[0]
+
+    def push_out(k, point):  # pass k // num_solids, solid k % num_solids
+        x, y = point
+        i = k % num_solids
+        gap, out_x, out_y = _signed_distance(x, y, tuple(solids[i]))
+        push = jnp.where(solid_mask[i], jnp.maximum(AGENT_RADIUS - gap, 0.0), 0.0)
+        return x + push * out_x, y + push * out_y
+
+    return jax.lax.fori_loop(0, PROJECTION_PASSES * num_solids, push_out, point)
 
 
 def move(
@@ -85,37 +188,31 @@ def move(
     (PROJECTION_PASSES passes) moves the centre to at least AGENT_RADIUS from every solid, so
     the disc never overlaps one. Steps of 0.1 against solids at least 2 units thick cannot
     tunnel. pos, displacement [2] -> [2].
-    """
-    distance, normal = rect_distance(pos, solids)
-    removed = [jnp.float32(0.0)] * solids.shape[0]
-    for _ in range(CLIP_PASSES):
-        for i in range(solids.shape[0]):
-            d_n = jnp.dot(displacement, normal[i])
-            allowed = REST_DISTANCE - distance[i]
-            after, _ = rect_distance(pos + displacement, solids[i : i + 1])
-            violated = solid_mask[i] & (after[0] < REST_DISTANCE) & (d_n < allowed)
-            cut = jnp.where(violated, allowed - d_n, 0.0)
-            displacement = displacement + cut * normal[i]
-            removed[i] = removed[i] + cut
-    # Friction only when exactly one solid was in the way: a slide along one face.
-    removed = jnp.stack(removed)
-    contact = removed > 0
-    single = jnp.sum(contact) == 1
-    face = jnp.sum(jnp.where(contact[:, None], normal, 0.0), axis=0)
-    d_n = jnp.dot(displacement, face)
-    tangent = displacement - d_n * face
-    speed_t = jnp.sqrt(jnp.sum(tangent**2))
-    braking = friction * jnp.sum(removed)
-    kept = jnp.maximum(speed_t - braking, 0.0) / jnp.maximum(speed_t, 1e-12)
-    displacement = jnp.where(single, d_n * face + kept * tangent, displacement)
 
-    new_pos = pos + displacement
-    for _ in range(PROJECTION_PASSES):
-        for i in range(solids.shape[0]):
-            gap, out = rect_distance(new_pos, solids[i : i + 1])
-            push = jnp.where(solid_mask[i], jnp.maximum(AGENT_RADIUS - gap[0], 0.0), 0.0)
-            new_pos = new_pos + push * out[0]
-    return new_pos
+    Vectors are carried as (x, y) components (no reductions over the two axes), the passes
+    are loops (`fori_loop`) rather than unrolled, and both stages are skipped where they
+    would change nothing: on one environment a step then runs a few dozen kernels instead of
+    hundreds, and compiles in a fraction of the time.
+    """
+    x, y = pos[0], pos[1]
+    dx, dy = displacement[0], displacement[1]
+    columns = solids.T
+    start = _signed_distance(x, y, columns)  # distances and normals at the start pose, [R]
+    distance, normal_x, normal_y = start
+    # On open floor no solid clips the move: the first pass would cut nothing, so neither
+    # would the second. Skipping the passes there is exact.
+    after, _, _ = _signed_distance(x + dx, y + dy, columns)
+    d_n = dx * normal_x + dy * normal_y
+    blocked = jnp.any(solid_mask & (after < REST_DISTANCE) & (d_n < REST_DISTANCE - distance))
+
+    pose = (x, y, distance, normal_x, normal_y)
+    dx, dy = _skip_unless(blocked, _clip_and_slide, (dx, dy), pose, solids, solid_mask, friction)
+    x, y = x + dx, y + dy
+    # The projection moves nothing unless the disc overlaps a solid (rare): skipped then.
+    gap, _, _ = _signed_distance(x, y, columns)
+    overlapping = jnp.any(solid_mask & (gap < AGENT_RADIUS))
+    x, y = _skip_unless(overlapping, _project, (x, y), solids, solid_mask)
+    return jnp.stack([x, y])
 
 
 def wrap_angle(angle: jax.Array) -> jax.Array:
