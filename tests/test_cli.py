@@ -1,4 +1,7 @@
-"""The modqn command line end to end on the smoke preset, and its refusals."""
+"""The modqn command line end to end on the smoke preset, and its refusals.
+
+Training runs use 2 seeds, as the runner and reproduction tests do: one compiled program.
+"""
 
 import json
 
@@ -22,7 +25,7 @@ def test_parse_priorities():
 
 def test_train_smoke_then_refuse_to_overwrite(tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["train", "--preset", "smoke", "--out", str(out), "--no-progress"]
+    argv = ["train", "--preset", "smoke", "--seeds", "2", "--out", str(out), "--no-progress"]
     assert main(argv) == 0
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "complete" and info["variant"] == "dv"
@@ -49,11 +52,16 @@ def test_unknown_command_and_help(capsys):
     assert "reproduce" in capsys.readouterr().out
 
 
-def test_resume_continues_with_the_runs_own_settings(tmp_path):
+def test_resume_continues_with_the_runs_own_settings(tmp_path, capsys):
     out = tmp_path / "run"
-    common = ["--preset", "smoke", "--no-progress", "--train.total-steps", "200"]
+    common = ["--preset", "smoke", "--seeds", "2", "--no-progress", "--train.total-steps", "200"]
     assert main(["train", *common, "--out", str(out)]) == 0
     assert json.loads((out / "run.json").read_text())["steps_done"] == 200
+    before = (out / "metrics.csv").read_text()
+    assert main(["train", "--resume", str(out), "--seeds", "1", "--no-progress"]) == 2
+    assert "the run has seeds [0, 1]" in capsys.readouterr().err
+    assert (out / "metrics.csv").read_text() == before
+    # Without flags the run's own config, variant and seeds are taken.
     assert main(["train", "--resume", str(out), "--train.total-steps", "400", "--no-progress"]) == 0
     info = json.loads((out / "run.json").read_text())
-    assert info["steps_done"] == 400 and info["status"] == "complete"
+    assert info["steps_done"] == 400 and info["status"] == "complete" and info["seeds"] == [0, 1]

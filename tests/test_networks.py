@@ -195,3 +195,24 @@ def test_flop_counts():
     assert valid == conv + 2 * 2 * 256 * 128 + 2 * 128 * 5
     assert same == pytest.approx(9.12e6, rel=1e-3)
     assert valid == pytest.approx(1.97e6, rel=1e-3)
+
+
+@pytest.mark.parametrize("trunk", ["separate", "shared"])
+def test_init_has_flaxs_lecun_normal_kernels_and_zero_biases(trunk):
+    net = make_network(NetworkConfig(padding="VALID", hidden=64, trunk=trunk))
+    ours = net.init(jax.random.key(0))
+    reference = net._objective_module() if trunk == "separate" else net._torso()
+    obs = jnp.zeros((1, 50, 50, 1))
+    flax_params = reference.init(jax.random.key(1), obs)["params"]
+    mine = ours[0]["network"] if trunk == "separate" else ours["trunk"]
+    assert jax.tree.structure(mine) == jax.tree.structure(flax_params)
+    for (path, a), b in zip(
+        jax.tree_util.tree_flatten_with_path(mine)[0], jax.tree.leaves(flax_params), strict=True
+    ):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        if path[-1].key == "bias":
+            assert not np.any(np.asarray(a))
+        else:  # LeCun normal: standard deviation 1 / sqrt(fan_in), within sampling error
+            expected = (a.size // a.shape[-1]) ** -0.5
+            assert abs(float(jnp.std(a)) / expected - 1) < 0.15, jax.tree_util.keystr(path)
+            assert float(jnp.max(jnp.abs(a))) <= 2 * expected / 0.87962566103423978 + 1e-6

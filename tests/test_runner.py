@@ -10,23 +10,12 @@ import numpy as np
 import pytest
 
 from modqn.checkpoint import RunError, load_run
-from modqn.config import Config, ConfigError, EnvConfig, NetworkConfig, TrainConfig
+from modqn.config import Config, ConfigError, NetworkConfig
 from modqn.runner import read_metrics, select_best, train_run
 
-CONFIG = Config(
-    env=EnvConfig(max_steps=20),
-    network=NetworkConfig(padding="VALID", hidden=8),
-    train=TrainConfig(
-        total_steps=80,
-        replay_size=64,
-        batch_size=4,
-        learning_starts=16,
-        target_update_period=16,
-        epsilon_decay_steps=40,
-        chunk_steps=20,
-        best_window=2,
-    ),
-)
+# The smoke preset with 2 seeds: the same compiled training program as the CLI and
+# reproduction tests, compiled once per session (tests/conftest.py).
+CONFIG = Config.smoke()
 
 
 def _with_steps(total: int) -> Config:
@@ -47,7 +36,7 @@ def test_run_folder_contents(full_run):
         assert (full_run / name).exists(), name
     rows = read_metrics(full_run / "metrics.csv")
     assert rows and {r["seed"] for r in rows} == {"0", "1"}
-    assert all(int(r["length"]) <= 20 for r in rows)
+    assert all(int(r["length"]) <= CONFIG.env.max_steps for r in rows)
     run = load_run(full_run, "last")
     assert run.seeds == (0, 1) and run.variant == "dv"
     assert all(leaf.shape[0] == 2 for leaf in _leaves(run.params))
@@ -55,7 +44,7 @@ def test_run_folder_contents(full_run):
 
 def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path):
     part = tmp_path / "part"
-    train_run(_with_steps(40), part, seeds=2, progress=False)
+    train_run(_with_steps(200), part, seeds=2, progress=False)
     train_run(CONFIG, part, seeds=2, resume=True, progress=False)
     resumed, uninterrupted = load_run(part, "last"), load_run(full_run, "last")
     for a, b in zip(_leaves(resumed.params), _leaves(uninterrupted.params), strict=True):
@@ -82,7 +71,7 @@ def test_existing_folder_is_never_overwritten_without_a_flag(full_run):
     with pytest.raises(ConfigError, match="already exists"):
         train_run(CONFIG, full_run, seeds=2, progress=False)
     with pytest.raises(ConfigError, match="different config"):
-        other = CONFIG.replace(network=NetworkConfig(padding="SAME", hidden=8))
+        other = CONFIG.replace(network=NetworkConfig(padding="SAME", hidden=16))
         train_run(other, full_run, seeds=2, resume=True, progress=False)
     assert (full_run / "metrics.csv").read_text() == before
 

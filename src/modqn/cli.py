@@ -152,11 +152,17 @@ def _train(argv: list[str]) -> None:
     if known.resume is not None and known.preset is None:
         from modqn.checkpoint import read_config, read_run_info
 
-        read_run_info(known.resume)
-        base = read_config(known.resume)  # resume with the run's own settings
+        # Resume with the run's own settings: its config, variant and seeds, unless given.
+        info = read_run_info(known.resume)
+        default = TrainArgs(
+            config=read_config(known.resume),
+            variant=info.get("variant", "dv"),
+            seeds=len(info["seeds"]),
+            seed=info.get("seed", 0),
+        )
     else:
-        base = Config.preset_named(known.preset or "quick")
-    args = tyro.cli(TrainArgs, args=argv, default=TrainArgs(config=base))
+        default = TrainArgs(config=Config.preset_named(known.preset or "quick"))
+    args = tyro.cli(TrainArgs, args=argv, default=default)
     config = args.config.replace(
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
     )

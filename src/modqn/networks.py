@@ -153,6 +153,34 @@ def _init_scaling() -> dict:
     return {"w": jnp.ones((), jnp.float32), "b": jnp.zeros((), jnp.float32)}
 
 
+def _init_flax_params(module: nn.Module, key: jax.Array, x: jax.Array) -> Params:
+    """`module.init(key, x)["params"]` in distribution: kernels LeCun normal (flax's default:
+    a normal truncated at 2 standard deviations, variance 1 / fan_in), biases zero.
+
+    All kernels come from one truncated-normal draw, sliced per layer: flax draws one per
+    layer, and each draw is a random-number kernel of its own to compile (about 5 of the 6 s
+    it took to compile the three networks' init on CPU).
+    """
+    abstract = jax.eval_shape(module.init, key, x)["params"]
+    paths_leaves, treedef = jax.tree_util.tree_flatten_with_path(abstract)
+    named = [(path[-1].key, leaf) for path, leaf in paths_leaves]
+    unknown = sorted({name for name, _ in named} - {"kernel", "bias"})
+    if unknown:
+        raise ValueError(f"parameters {unknown} have no initializer here (kernel or bias only)")
+    total = sum(leaf.size for name, leaf in named if name == "kernel")
+    draw = jax.random.truncated_normal(key, -2.0, 2.0, (total,), jnp.float32)
+    leaves, offset = [], 0
+    for name, leaf in named:
+        if name == "bias":
+            leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
+            continue
+        fan_in = leaf.size // leaf.shape[-1]
+        stddev = (1.0 / fan_in) ** 0.5 / 0.87962566103423978  # flax's variance_scaling
+        leaves.append((draw[offset : offset + leaf.size] * stddev).reshape(leaf.shape))
+        offset += leaf.size
+    return jax.tree.unflatten(treedef, leaves)
+
+
 def _stack(trees: Sequence[Params]) -> Params:
     return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
 
@@ -190,15 +218,15 @@ class Network:
         if self.config.trunk == "separate":
             module = self._objective_module()
             return tuple(
-                {"network": module.init(keys[i], dummy)["params"], "scaling": _init_scaling()}
+                {"network": _init_flax_params(module, keys[i], dummy), "scaling": _init_scaling()}
                 for i in range(self.num_objectives)
             )
         torso = self._torso()
-        trunk = torso.init(keys[-1], dummy)["params"]
+        trunk = _init_flax_params(torso, keys[-1], dummy)
         features = torso.apply({"params": trunk}, dummy)
         head = self._head()
         heads = tuple(
-            {"network": head.init(keys[i], features)["params"], "scaling": _init_scaling()}
+            {"network": _init_flax_params(head, keys[i], features), "scaling": _init_scaling()}
             for i in range(self.num_objectives)
         )
         return {"trunk": trunk, "heads": heads}

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from modqn import checkpoint as ckpt
-from modqn.config import Config, ConfigError
+from modqn.config import Config, ConfigError, EvalConfig
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.train import StepMetrics, make_train, seed_keys
 from modqn.tree import where_leading
@@ -31,10 +31,21 @@ def compiled_trainer(config: Config):
     """Jitted, seed-vmapped `init(keys)` and `run_chunk(states, t0)` for `config`.
 
     The variant and the priorities are array inputs, so configs that differ only in them
-    (MODQN-DV and MODQN, say) share one compilation.
+    (MODQN-DV and MODQN, say) share one compilation; so do configs that differ only in what
+    the host alone uses (the run's length, checkpoints kept, the model-selection window and
+    the evaluation settings), e.g. a run and its resumption to more steps.
     """
-    shared_train = dataclasses.replace(config.train, decision_values=True, priorities=(1, 1, 1))
-    init, run_chunk = _compiled(config.replace(train=shared_train))
+    shared_train = dataclasses.replace(
+        config.train,
+        decision_values=True,
+        priorities=(1, 1, 1),
+        total_steps=config.train.chunk_steps,
+        keep_checkpoints=1,
+        best_window=1,
+    )
+    init, run_chunk = _compiled(
+        config.replace(train=shared_train, eval=EvalConfig(), preset="custom")
+    )
     use_dv = jnp.asarray(config.train.decision_values)
     priorities = jnp.asarray(config.train.priorities, jnp.float32)
     return (lambda keys: init(keys, use_dv, priorities)), run_chunk
@@ -171,7 +182,9 @@ def train_run(
     ckpt.write_json_atomic(out / "config.json", config.to_dict())
     tc = config.train
     init, run_chunk = compiled_trainer(config)
-    state = init(seed_keys(seed, seeds))
+    # Committed to the device, as restored checkpoints are: fresh and resumed runs then call
+    # the same compiled program (committed and uncommitted inputs compile separately).
+    state = jax.device_put(init(seed_keys(seed, seeds)), jax.devices()[0])
     best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
     best_score = [-np.inf] * seeds
     counts = [0] * seeds

@@ -25,7 +25,7 @@ from modqn.env import Cleaner, EnvState
 from modqn.learner import LearnerState, init_learner, make_update, update_target
 from modqn.networks import make_network
 from modqn.scalarization import select_action
-from modqn.tree import where_leading
+from modqn.tree import skip_unless, where_leading
 
 
 @struct.dataclass
@@ -126,6 +126,12 @@ def make_train(config: Config) -> Trainer:
         )
         return actions, out.scaled_decision_value.T  # [N], [N, O]
 
+    def reset_finished(current, done, keys):
+        """A fresh episode for the environments whose episode ended (computed only when one
+        did: a reset per step would cost more than the step)."""
+        fresh_obs, fresh_state = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
+        return where_leading(done, (fresh_state, fresh_obs), current)
+
     def env_step(state: TrainState, key: jax.Array, actions: jax.Array, d: jax.Array):
         """Step every environment, store the transitions, reset finished episodes."""
         step_key, reset_key = jax.random.split(key)
@@ -152,12 +158,14 @@ def make_train(config: Config) -> Trainer:
             episode_length=episode_length,
             mean_decision_value=episode_d_sum / episode_length[:, None],
         )
-        reset_obs, reset_state = jax.vmap(env.reset, in_axes=(0, None))(
-            jax.random.split(reset_key, n), env_params
+        env_state, obs = skip_unless(
+            jnp.any(done),
+            reset_finished,
+            (env_state, next_obs),
+            done,
+            jax.random.split(reset_key, n),
         )
         keep = ~done
-        env_state = where_leading(keep, env_state, reset_state)
-        obs = where_leading(keep, next_obs, reset_obs)
         state = state.replace(
             replay=replay,
             env_state=env_state,

@@ -16,3 +16,43 @@ def where_leading(mask: jax.Array, new, old):
         return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (a.ndim - mask.ndim)), a, b)
 
     return jax.tree.map(pick, new, old)
+
+
+def skip_unless(needed: jax.Array, update, carry, *consts):
+    """`update(carry, *consts)` where `needed`, else `carry` unchanged (same structure).
+
+    Unbatched this is a real branch, so the work is skipped where it is not needed. Under
+    vmap a plain `lax.cond` would run `update` for every element and select; the batching
+    rule here runs it (for the whole batch, then selects) only when some element needs it,
+    so rare work (an environment's reset, a collision projection) stays rare in batches.
+    `update` must take all its inputs as arguments (no closures over traced values).
+    """
+
+    @jax.custom_batching.custom_vmap
+    def gated(needed, carry, *consts):
+        return jax.lax.cond(needed, update, lambda carry, *_: carry, carry, *consts)
+
+    @gated.def_vmap
+    def gated_batched(axis_size, in_batched, needed, carry, *consts):
+        needed_batched, carry_batched, *consts_batched = in_batched
+
+        def batch(tree, batched):
+            return jax.tree.map(
+                lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
+                tree,
+                batched,
+            )
+
+        needed = batch(needed, needed_batched)
+        carry = batch(carry, carry_batched)
+        consts = [batch(c, b) for c, b in zip(consts, consts_batched, strict=True)]
+
+        def update_where_needed(carry, *consts):
+            return where_leading(needed, jax.vmap(update)(carry, *consts), carry)
+
+        out = jax.lax.cond(
+            jnp.any(needed), update_where_needed, lambda carry, *_: carry, carry, *consts
+        )
+        return out, jax.tree.map(lambda _: True, out)
+
+    return gated(needed, carry, *consts)

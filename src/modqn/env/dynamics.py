@@ -14,7 +14,7 @@ from modqn.env.constants import (
 )
 from modqn.env.layout import RESPAWN_CANDIDATES, sample_free_points
 from modqn.env.types import EnvParams, EnvState
-from modqn.tree import where_leading
+from modqn.tree import skip_unless
 
 CONTACT_DISTANCE = AGENT_RADIUS + CONTACT_SKIN
 """Touching a wall, obstacle or charger: centre-to-rectangle distance at most this ("Agent")."""
@@ -74,45 +74,6 @@ def rect_distance(point: jax.Array, rects: jax.Array) -> tuple[jax.Array, jax.Ar
     """
     distance, normal_x, normal_y = _signed_distance(point[0], point[1], rects.T)
     return distance, jnp.stack([normal_x, normal_y], axis=-1)
-
-
-def _skip_unless(needed: jax.Array, update, carry, *consts):
-    """`update(carry, *consts)` where `needed`, else `carry` unchanged.
-
-    On one environment this is a real branch, so most steps skip the work. Under vmap a
-    plain `lax.cond` would run `update` for every environment and select; the batching rule
-    here runs it (for the whole batch, then selects) only when some environment needs it.
-    `update` must take all its inputs as arguments (no closures over traced values).
-    """
-
-    @jax.custom_batching.custom_vmap
-    def gated(needed, carry, *consts):
-        return jax.lax.cond(needed, update, lambda carry, *_: carry, carry, *consts)
-
-    @gated.def_vmap
-    def gated_batched(axis_size, in_batched, needed, carry, *consts):
-        needed_batched, carry_batched, *consts_batched = in_batched
-
-        def batch(tree, batched):
-            return jax.tree.map(
-                lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
-                tree,
-                batched,
-            )
-
-        needed = batch(needed, needed_batched)
-        carry = batch(carry, carry_batched)
-        consts = [batch(c, b) for c, b in zip(consts, consts_batched, strict=True)]
-
-        def update_where_needed(carry, *consts):
-            return where_leading(needed, jax.vmap(update)(carry, *consts), carry)
-
-        out = jax.lax.cond(
-            jnp.any(needed), update_where_needed, lambda carry, *_: carry, carry, *consts
-        )
-        return out, jax.tree.map(lambda _: True, out)
-
-    return gated(needed, carry, *consts)
 
 
 def _clip_and_slide(displacement, pose, solids, solid_mask, friction):
@@ -206,12 +167,12 @@ def move(
     blocked = jnp.any(solid_mask & (after < REST_DISTANCE) & (d_n < REST_DISTANCE - distance))
 
     pose = (x, y, distance, normal_x, normal_y)
-    dx, dy = _skip_unless(blocked, _clip_and_slide, (dx, dy), pose, solids, solid_mask, friction)
+    dx, dy = skip_unless(blocked, _clip_and_slide, (dx, dy), pose, solids, solid_mask, friction)
     x, y = x + dx, y + dy
     # The projection moves nothing unless the disc overlaps a solid (rare): skipped then.
     gap, _, _ = _signed_distance(x, y, columns)
     overlapping = jnp.any(solid_mask & (gap < AGENT_RADIUS))
-    x, y = _skip_unless(overlapping, _project, (x, y), solids, solid_mask)
+    x, y = skip_unless(overlapping, _project, (x, y), solids, solid_mask)
     return jnp.stack([x, y])
 
 

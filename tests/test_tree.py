@@ -1,0 +1,59 @@
+"""Pytree helpers: selection along the leading axis, and work skipped unless needed."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modqn.tree import skip_unless, where_leading
+
+
+def _double_and_shift(carry, shift):
+    a, b = carry
+    return 2.0 * a + shift, b + 1
+
+
+def test_where_leading_selects_whole_rows_of_every_leaf():
+    new = (jnp.ones((3, 2)), jnp.full((3,), 5))
+    old = (jnp.zeros((3, 2)), jnp.zeros((3,), jnp.int32))
+    picked = where_leading(jnp.array([True, False, True]), new, old)
+    np.testing.assert_array_equal(picked[0], [[1, 1], [0, 0], [1, 1]])
+    np.testing.assert_array_equal(picked[1], [5, 0, 5])
+
+
+def test_skip_unless_runs_the_update_only_where_needed():
+    carry = (jnp.float32(3.0), jnp.int32(0))
+    for jitted in (False, True):
+        f = jax.jit(skip_unless, static_argnums=1) if jitted else skip_unless
+        assert f(jnp.bool_(True), _double_and_shift, carry, jnp.float32(1.0)) == (7.0, 1)
+        assert f(jnp.bool_(False), _double_and_shift, carry, jnp.float32(1.0)) == (3.0, 0)
+
+
+def test_skip_unless_under_vmap_equals_each_element_alone():
+    needed = jnp.array([True, False, True, False])
+    carry = (jnp.arange(4.0), jnp.arange(4))
+    shifts = jnp.array([10.0, 20.0, 30.0, 40.0])
+    batched = jax.jit(
+        jax.vmap(lambda n, c, s: skip_unless(n, _double_and_shift, c, s), in_axes=(0, 0, 0))
+    )(needed, carry, shifts)
+    for i in range(4):
+        alone = skip_unless(needed[i], _double_and_shift, (carry[0][i], carry[1][i]), shifts[i])
+        assert (float(batched[0][i]), int(batched[1][i])) == (float(alone[0]), int(alone[1]))
+    # An unbatched operand is broadcast; a batch that needs nothing is returned unchanged.
+    unbatched_shift = jax.vmap(lambda n, c: skip_unless(n, _double_and_shift, c, 1.0))(
+        needed, carry
+    )
+    np.testing.assert_array_equal(unbatched_shift[0], [1.0, 1.0, 5.0, 3.0])
+    nothing = jax.vmap(lambda c: skip_unless(jnp.bool_(False), _double_and_shift, c, 1.0))(carry)
+    np.testing.assert_array_equal(nothing[0], carry[0])
+    np.testing.assert_array_equal(nothing[1], carry[1])
+
+
+def test_skip_unless_under_nested_vmap():
+    needed = jnp.array([[True, False], [False, False]])
+    values = jnp.arange(4.0).reshape(2, 2)
+
+    def one(n, v):
+        return skip_unless(n, lambda c, s: (c[0] + s,), (v,), 100.0)[0]
+
+    out = jax.jit(jax.vmap(jax.vmap(one)))(needed, values)
+    np.testing.assert_array_equal(out, [[100.0, 1.0], [2.0, 3.0]])
