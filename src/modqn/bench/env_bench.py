@@ -100,28 +100,40 @@ def bench_batched(
     }
 
 
-def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0) -> dict:
-    """Steps per second of `gymnasium.make("cleaner-v0")` from Python, reset on episode end."""
+def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0, repeats: int = 3) -> dict:
+    """Steps per second of `gymnasium.make("cleaner-v0")` from Python, reset on episode end.
+
+    The best of `repeats` timed runs of `steps` steps (each run lasts about a second, so a
+    moment of load on a shared machine would otherwise decide the figure); all are reported.
+    """
     import gymnasium
 
     import modqn  # noqa: F401  (registers cleaner-v0)
 
     env = gymnasium.make("cleaner-v0")
     rng = np.random.default_rng(seed)
-    actions = rng.integers(0, NUM_ACTIONS, size=warmup + steps)
+    actions = rng.integers(0, NUM_ACTIONS, size=warmup + repeats * steps)
     env.reset(seed=seed)
-    resets = 0
-    t0 = 0.0
+    resets, rates, t0 = 0, [], 0.0
     for i, a in enumerate(actions):
-        if i == warmup:
+        if i >= warmup and (i - warmup) % steps == 0:
+            if i > warmup:
+                rates.append(steps / (time.perf_counter() - t0))
             t0 = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(int(a))
         if terminated or truncated:
             env.reset()
             resets += i >= warmup
-    seconds = time.perf_counter() - t0
+    rates.append(steps / (time.perf_counter() - t0))
     env.close()
-    return {"steps_per_s": steps / seconds, "steps": steps, "seconds": seconds, "resets": resets}
+    best = max(rates)
+    return {
+        "steps_per_s": best,
+        "steps": steps,
+        "seconds": steps / best,
+        "all_steps_per_s": rates,
+        "resets": resets,
+    }
 
 
 def run_env_bench(
