@@ -57,3 +57,5 @@ def test_skip_unless_under_nested_vmap():
 
     out = jax.jit(jax.vmap(jax.vmap(one)))(needed, values)
     np.testing.assert_array_equal(out, [[100.0, 1.0], [2.0, 3.0]])
+    # Still a real branch on "any element of the whole batch", not a select.
+    assert "cond[" in str(jax.make_jaxpr(jax.vmap(jax.vmap(one)))(needed, values))

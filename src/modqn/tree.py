@@ -47,12 +47,12 @@ def skip_unless(needed: jax.Array, update, carry, *consts):
         carry = batch(carry, carry_batched)
         consts = [batch(c, b) for c, b in zip(consts, consts_batched, strict=True)]
 
-        def update_where_needed(carry, *consts):
+        def update_where_needed(carry, needed, *consts):
             return where_leading(needed, jax.vmap(update)(carry, *consts), carry)
 
-        out = jax.lax.cond(
-            jnp.any(needed), update_where_needed, lambda carry, *_: carry, carry, *consts
-        )
+        # Gated by `skip_unless` itself, not `lax.cond`: under an outer vmap (seeds around
+        # environments, say) a cond on a batched predicate would become a select again.
+        out = skip_unless(jnp.any(needed), update_where_needed, carry, needed, *consts)
         return out, jax.tree.map(lambda _: True, out)
 
     return gated(needed, carry, *consts)
