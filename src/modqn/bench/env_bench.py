@@ -112,19 +112,23 @@ def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0, repeats
 
     env = gymnasium.make("cleaner-v0")
     rng = np.random.default_rng(seed)
-    actions = rng.integers(0, NUM_ACTIONS, size=warmup + repeats * steps)
     env.reset(seed=seed)
-    resets, rates, t0 = 0, [], 0.0
-    for i, a in enumerate(actions):
-        if i >= warmup and (i - warmup) % steps == 0:
-            if i > warmup:
-                rates.append(steps / (time.perf_counter() - t0))
-            t0 = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(int(a))
-        if terminated or truncated:
-            env.reset()
-            resets += i >= warmup
-    rates.append(steps / (time.perf_counter() - t0))
+
+    def play(count: int) -> int:  # steps with random actions; returns the resets done
+        resets = 0
+        for a in rng.integers(0, NUM_ACTIONS, size=count):
+            _, _, terminated, truncated, _ = env.step(int(a))
+            if terminated or truncated:
+                env.reset()
+                resets += 1
+        return resets
+
+    play(warmup)
+    resets, rates = 0, []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        resets += play(steps)
+        rates.append(steps / (time.perf_counter() - t0))
     env.close()
     best = max(rates)
     return {

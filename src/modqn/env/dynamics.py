@@ -158,8 +158,7 @@ def move(
     x, y = pos[0], pos[1]
     dx, dy = displacement[0], displacement[1]
     columns = solids.T
-    start = _signed_distance(x, y, columns)  # distances and normals at the start pose, [R]
-    distance, normal_x, normal_y = start
+    distance, normal_x, normal_y = _signed_distance(x, y, columns)  # at the start pose, [R]
     # On open floor no solid clips the move: the first pass would cut nothing, so neither
     # would the second. Skipping the passes there is exact.
     after, _, _ = _signed_distance(x + dx, y + dy, columns)
