@@ -1,11 +1,13 @@
 """Tests for the convolution kernels: every one computes `nn.Conv`'s maths."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from modqn.conv import conv2d, im2col_conv, layer_conv
+from modqn.conv import conv2d, conv_gradients, im2col_conv, layer_conv
 
 
 def _lax(x, w, b, stride, padding):
@@ -71,3 +73,47 @@ def test_lax_conv_vmapped_over_seeds_equals_each_seed():
 def test_mixed_is_lax_for_strided_layers_and_im2col_for_stride_one():
     assert [layer_conv("mixed", s) for s in (4, 2, 1)] == ["lax", "lax", "im2col"]
     assert layer_conv("flax", 1) == "flax"
+
+
+@pytest.mark.parametrize("padding", ["SAME", "VALID"])
+@pytest.mark.parametrize(
+    ("size", "kernel", "stride"), [(50, 8, 4), (13, 4, 2), (11, 4, 2), (7, 3, 1), (12, 5, 3)]
+)
+def test_conv_gradients_are_autodiffs_exactly(padding, size, kernel, stride):
+    rng = np.random.default_rng(size + kernel)
+    x = jnp.asarray(rng.normal(size=(2, size, size, 3)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(kernel, kernel, 3, 4)), jnp.float32)
+    b = jnp.zeros(4)
+    out, vjp = jax.vjp(lambda x, w, b: _lax(x, w, b, stride, padding), x, w, b)
+    g = jnp.asarray(rng.normal(size=out.shape), jnp.float32)
+    ours = conv_gradients(x, w, g, (stride, stride), padding)
+    for got, want in zip(ours, vjp(g), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_lax_kernel_gradients_stay_canonical_inside_a_scan():
+    # XLA's CPU backend runs autodiff's (feature-major) convolution gradients several times
+    # slower inside loops; the lax kernel's gradients are canonical NHWC/HWIO convolutions.
+    x, w, b = _inputs(4)
+
+    def train(w):
+        def step(w, _):
+            grad = jax.grad(lambda w: jnp.sum(conv2d(x, w, b, (2, 2), "SAME", "lax") ** 2))(w)
+            return w - 1e-3 * grad, None
+
+        return jax.lax.scan(step, w, None, length=2)[0]
+
+    def labels(fn):
+        text = jax.jit(fn).lower(w).as_text("hlo")
+        return set(re.findall(r"dim_labels=([\w>-]+)", text))
+
+    assert labels(train) == {"b01f_01io->b01f"}
+    autodiff = labels(
+        lambda w: jax.lax.scan(
+            lambda w, _: (w - jax.grad(lambda w: jnp.sum(_lax(x, w, b, 2, "SAME") ** 2))(w), None),
+            w,
+            None,
+            length=2,
+        )[0]
+    )
+    assert autodiff != {"b01f_01io->b01f"}  # the form this kernel avoids

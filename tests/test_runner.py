@@ -1,17 +1,20 @@
 """Run folders: resuming equals not interrupting, checkpoint damage, refusals, model selection."""
 
 import dataclasses
+import json
 import shutil
 import warnings
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from modqn.checkpoint import RunError, load_run
-from modqn.config import Config, ConfigError, NetworkConfig
+from modqn.checkpoint import RUN_FORMAT, RunError, load_run
+from modqn.config import Config, ConfigError, EvalConfig, NetworkConfig
 from modqn.runner import read_metrics, select_best, train_run
+from modqn.train import make_train
 
 # The smoke preset with 2 seeds: the same compiled training program as the CLI and
 # reproduction tests, compiled once per session (tests/conftest.py).
@@ -88,9 +91,39 @@ def test_load_run_errors_name_the_folder(tmp_path):
         load_run(tmp_path / "missing")
     with pytest.raises(RunError, match="not a modqn run folder"):
         load_run(tmp_path)
+    for seeds in ("missing", [], ["0"]):
+        info = {"format": RUN_FORMAT} | ({} if seeds == "missing" else {"seeds": seeds})
+        (tmp_path / "run.json").write_text(json.dumps(info))
+        with pytest.raises(RunError, match=r"run\.json: 'seeds' must be a non-empty list"):
+            load_run(tmp_path)
 
 
 def test_select_best():
     take, scores = select_best([[1.0], [3.0, 5.0], [0.0, 0.0]], [-np.inf, 3.0, 1.0], window=2)
     assert take.tolist() == [True, True, False]
     assert scores == [-np.inf, 4.0, 1.0]
+
+
+def _lowered_chunk(config: Config) -> str:
+    trainer = make_train(config)
+    state = jax.eval_shape(trainer.init, jax.random.key(0), True, jnp.ones(3))
+    return jax.jit(trainer.run_chunk).lower(state, jnp.int32(0)).as_text()
+
+
+def test_the_shared_program_ignores_exactly_the_fields_it_drops():
+    # compiled_trainer shares one program across these fields: the program must not read them.
+    host_only = CONFIG.replace(
+        train=dataclasses.replace(
+            CONFIG.train,
+            total_steps=3 * CONFIG.train.chunk_steps,
+            keep_checkpoints=5,
+            best_window=7,
+            decision_values=False,
+            priorities=(0.2, 0.3, 0.5),
+        ),
+        eval=EvalConfig(episodes=3, seed=1, max_steps=10),
+        preset="custom",
+    )
+    assert _lowered_chunk(host_only) == _lowered_chunk(CONFIG)
+    read = CONFIG.replace(train=dataclasses.replace(CONFIG.train, learning_rate=1e-3))
+    assert _lowered_chunk(read) != _lowered_chunk(CONFIG)

@@ -73,6 +73,11 @@ def read_run_info(path: Path) -> dict:
         raise RunError(f"{info_path}: unreadable ({error})") from error
     if info.get("format") != RUN_FORMAT:
         raise RunError(f"{info_path}: not a modqn run (format {info.get('format')!r})")
+    seeds = info.get("seeds")
+    if not (
+        isinstance(seeds, list) and seeds and all(type(seed) is int for seed in seeds)
+    ):
+        raise RunError(f"{info_path}: 'seeds' must be a non-empty list of integers, got {seeds!r}")
     return info
 
 

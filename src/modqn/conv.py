@@ -64,21 +64,54 @@ def _unrolled_vmap(function: Callable) -> Callable:
     return custom
 
 
+_NHWC = ("NHWC", "HWIO", "NHWC")
+
+
+def _conv(x, kernel, padding, lhs_dilation=(1, 1), rhs_dilation=(1, 1), strides=(1, 1)):
+    return lax.conv_general_dilated(
+        x, kernel, strides, padding, lhs_dilation, rhs_dilation, dimension_numbers=_NHWC
+    )
+
+
+def conv_gradients(
+    x: jax.Array, kernel: jax.Array, g: jax.Array, strides: Sequence[int], padding: str
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(dx, dkernel, dbias) of `lax_conv(x, kernel, bias)` for the output cotangent g.
+
+    The same convolutions as autodiff's, written in the canonical (NHWC, HWIO) form: XLA's
+    CPU backend rewrites autodiff's form (feature-major operands) into this one only outside
+    loops, so inside a `lax.scan` (the training loop) autodiff's gradients run several times
+    slower. dx is the transposed convolution (g dilated by the stride, the kernel flipped,
+    in and out channels swapped); dkernel correlates x, channels as the batch, with g
+    dilated by the stride, the batch contracted as the feature.
+    """
+    kh, kw, _, _ = kernel.shape
+    in_size, out_size = x.shape[1:3], g.shape[1:3]
+    pads = lax.padtype_to_pads(in_size, (kh, kw), strides, padding)
+    dx_pads, dk_pads = [], []
+    for size, out, k, s, (lo, _) in zip(in_size, out_size, (kh, kw), strides, pads, strict=True):
+        before = k - 1 - lo
+        dx_pads.append((before, size + k - 1 - (s * (out - 1) + 1) - before))
+        dk_pads.append((lo, k + s * (out - 1) - size - lo))
+    flipped = jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2)
+    dx = _conv(g, flipped, dx_pads, lhs_dilation=tuple(strides))
+    x_t, g_t = x.transpose(3, 1, 2, 0), g.transpose(1, 2, 0, 3)
+    dk = _conv(x_t, g_t, dk_pads, rhs_dilation=tuple(strides))
+    return dx, dk.transpose(1, 2, 0, 3), g.sum((0, 1, 2))
+
+
 @functools.cache
 def _lax_conv(strides: tuple[int, int], padding: str) -> Callable:
-    """lax's convolution (x, kernel, bias) -> [B, OH, OW, F], forward and gradients unrolled
-    under `jax.vmap`: vmapping lax's convolution over kernels (seeds) makes it a grouped
-    convolution, which XLA's CPU backend runs several times slower than one per seed."""
+    """lax's convolution (x, kernel, bias) -> [B, OH, OW, F], gradients by `conv_gradients`,
+    forward and gradients unrolled under `jax.vmap`: vmapping lax's convolution over kernels
+    (seeds) makes it a grouped convolution, which XLA's CPU backend runs several times slower
+    than one per seed."""
 
     def forward(x, kernel, bias):
-        dimension_numbers = ("NHWC", "HWIO", "NHWC")
-        out = lax.conv_general_dilated(
-            x, kernel, strides, padding, dimension_numbers=dimension_numbers
-        )
-        return out + bias
+        return _conv(x, kernel, padding, strides=strides) + bias
 
     def backward(x, kernel, bias, g):
-        return jax.vjp(forward, x, kernel, bias)[1](g)
+        return conv_gradients(x, kernel, g, strides, padding)
 
     forward_unrolled, backward_unrolled = _unrolled_vmap(forward), _unrolled_vmap(backward)
 

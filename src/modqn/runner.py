@@ -182,9 +182,11 @@ def train_run(
     ckpt.write_json_atomic(out / "config.json", config.to_dict())
     tc = config.train
     init, run_chunk = compiled_trainer(config)
-    # Committed to the device, as restored checkpoints are: fresh and resumed runs then call
-    # the same compiled program (committed and uncommitted inputs compile separately).
-    state = jax.device_put(init(seed_keys(seed, seeds)), jax.devices()[0])
+    # Committed to its device (the default one, `jax.default_device` included), as restored
+    # checkpoints are: fresh and resumed runs then call the same compiled program (committed
+    # and uncommitted inputs compile separately).
+    state = init(seed_keys(seed, seeds))
+    state = jax.device_put(state, next(iter(jax.tree.leaves(state)[0].devices())))
     best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
     best_score = [-np.inf] * seeds
     counts = [0] * seeds

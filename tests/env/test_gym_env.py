@@ -315,3 +315,17 @@ def test_same_numbers_as_the_jax_core_driven_with_the_same_keys():
             assert_same_state(env.state, state)
             ended = terminated or truncated
         assert episodes == (2 if not overrides else 6)  # max_steps=25: ends at 25, 50, 85, 110
+
+
+def test_compiled_rules_are_shared_and_the_cache_is_bounded():
+    from modqn.env import gym_env
+    from modqn.env.types import EnvParams
+
+    first = gym_env._jitted_for(EnvParams(max_steps=123))
+    assert gym_env._jitted_for(EnvParams(max_steps=123)) is first
+    for k in range(gym_env._JITTED_MAX):
+        gym_env._jitted_for(EnvParams(max_steps=1000 + k))
+    assert len(gym_env._JITTED) == gym_env._JITTED_MAX
+    recent = gym_env._jitted_for(EnvParams(max_steps=1000 + gym_env._JITTED_MAX - 1))
+    assert gym_env._jitted_for(EnvParams(max_steps=1000 + gym_env._JITTED_MAX - 1)) is recent
+    assert gym_env._jitted_for(EnvParams(max_steps=123)) is not first  # evicted, made anew

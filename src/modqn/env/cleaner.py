@@ -12,7 +12,7 @@ from modqn.env.dynamics import transition
 from modqn.env.layout import reset_layout, reset_state
 from modqn.env.observation import render_observation
 from modqn.env.types import EnvParams, EnvState
-from modqn.tree import where_leading
+from modqn.tree import skip_unless, where_leading
 
 
 class Cleaner:
@@ -69,16 +69,15 @@ class Cleaner:
 
         reward, terminated and truncated are the transition's; when the episode ended, the
         returned state and obs are those of a new reset, and info carries the pre-reset facts:
-        info["final_state"] (the terminal state), info["done"]. The reset costs no second
-        render: the new layout state is cheap, so it is drawn every step (its free-point
-        fallback loop runs only where the episode actually ended), selected with `jnp.where`,
-        and the observation is rendered once, from the selected state.
+        info["final_state"] (the terminal state), info["done"]. The new layout is drawn only
+        when the episode ended (`skip_unless`: a branch here, and under vmap only on steps
+        where some environment's episode ended), and the observation is rendered once, from
+        the selected state.
         """
         key_step, key_reset = jax.random.split(key)
         next_state, facts = transition(key_step, state, action, params)
         done = facts.terminated | facts.truncated
-        fresh = reset_layout(key_reset, params, done)
-        selected = jax.tree.map(lambda new, old: jnp.where(done, new, old), fresh, next_state)
+        selected = skip_unless(done, _fresh_episode, next_state, key_reset, params)
         info = {"collected": facts.collected, "done": done, "final_state": next_state}
         return (
             render_observation(selected),
@@ -130,6 +129,11 @@ class Cleaner:
             facts.truncated,
             info,
         )
+
+
+def _fresh_episode(_ended: EnvState, key: jax.Array, params: EnvParams) -> EnvState:
+    """A new episode's state in place of an ended one (`skip_unless`'s update)."""
+    return reset_layout(key, params, True)
 
 
 def reset_slots(batch: int) -> int:

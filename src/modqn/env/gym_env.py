@@ -80,15 +80,19 @@ def _params_id(params: EnvParams) -> tuple:
     )
 
 
-_JITTED: dict[tuple, _Jitted] = {}
+_JITTED: dict[tuple, _Jitted] = {}  # least recently used first
+_JITTED_MAX = 16
 
 
 def _jitted_for(params: EnvParams) -> _Jitted:
-    """The compiled functions of `params`, shared by every adapter with the same rules."""
+    """The compiled functions of `params`, shared by every adapter with the same rules; the
+    functions of the `_JITTED_MAX` most recently used rule sets are kept."""
     key = _params_id(params)
-    if key not in _JITTED:
-        _JITTED[key] = _make_jitted(params)
-    return _JITTED[key]
+    jitted = _JITTED.pop(key, None) or _make_jitted(params)
+    _JITTED[key] = jitted
+    while len(_JITTED) > _JITTED_MAX:
+        del _JITTED[next(iter(_JITTED))]
+    return jitted
 
 
 @jax.jit
