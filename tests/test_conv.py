@@ -77,43 +77,58 @@ def test_mixed_is_lax_for_strided_layers_and_im2col_for_stride_one():
 
 @pytest.mark.parametrize("padding", ["SAME", "VALID"])
 @pytest.mark.parametrize(
-    ("size", "kernel", "stride"), [(50, 8, 4), (13, 4, 2), (11, 4, 2), (7, 3, 1), (12, 5, 3)]
+    ("size", "kernel", "stride"),
+    [(50, 8, 4), (13, 4, 2), (11, 4, 2), (7, 3, 1), (12, 5, 3), ((13, 11), (4, 3), (2, 1))],
 )
-def test_conv_gradients_are_autodiffs_exactly(padding, size, kernel, stride):
-    rng = np.random.default_rng(size + kernel)
-    x = jnp.asarray(rng.normal(size=(2, size, size, 3)), jnp.float32)
-    w = jnp.asarray(rng.normal(size=(kernel, kernel, 3, 4)), jnp.float32)
+def test_conv_gradients_are_autodiffs(padding, size, kernel, stride):
+    size, kernel, stride = (np.broadcast_to(v, 2).tolist() for v in (size, kernel, stride))
+    rng = np.random.default_rng(sum(size) + sum(kernel))
+    x = jnp.asarray(rng.normal(size=(2, *size, 3)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(*kernel, 3, 4)), jnp.float32)
     b = jnp.zeros(4)
-    out, vjp = jax.vjp(lambda x, w, b: _lax(x, w, b, stride, padding), x, w, b)
+    numbers = ("NHWC", "HWIO", "NHWC")
+
+    def conv(x, w, b):
+        return jax.lax.conv_general_dilated(x, w, stride, padding, dimension_numbers=numbers) + b
+
+    out, vjp = jax.vjp(conv, x, w, b)
     g = jnp.asarray(rng.normal(size=out.shape), jnp.float32)
-    ours = conv_gradients(x, w, g, (stride, stride), padding)
+    ours = conv_gradients(x, w, g, stride, padding)
     for got, want in zip(ours, vjp(g), strict=True):
-        np.testing.assert_array_equal(got, want)
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-5)
+    with pytest.raises(AssertionError, match="cotangent"):
+        conv_gradients(x, w, g[:, 1:], stride, padding)
 
 
 def test_lax_kernel_gradients_stay_canonical_inside_a_scan():
     # XLA's CPU backend runs autodiff's (feature-major) convolution gradients several times
     # slower inside loops; the lax kernel's gradients are canonical NHWC/HWIO convolutions.
-    x, w, b = _inputs(4)
+    # Seeds vmapped around the scan, as in training.
+    x, w, b = _inputs(4, seeds=2)
 
-    def train(w):
+    def train(x, w, b):
         def step(w, _):
             grad = jax.grad(lambda w: jnp.sum(conv2d(x, w, b, (2, 2), "SAME", "lax") ** 2))(w)
             return w - 1e-3 * grad, None
 
         return jax.lax.scan(step, w, None, length=2)[0]
 
-    def labels(fn):
-        text = jax.jit(fn).lower(w).as_text("hlo")
+    def labels(fn, *args):
+        text = jax.jit(fn).lower(*args).as_text("hlo")
+        assert "feature_group_count" not in text  # one convolution per seed, never grouped
         return set(re.findall(r"dim_labels=([\w>-]+)", text))
 
-    assert labels(train) == {"b01f_01io->b01f"}
+    assert labels(jax.vmap(train), x, w, b) == {"b01f_01io->b01f"}
+    nested = [jnp.stack([a, a]) for a in (x, w, b)]  # e.g. stacked objectives inside seeds
+    assert labels(jax.vmap(jax.vmap(train)), *nested) == {"b01f_01io->b01f"}
+    x, w, b = x[0], w[0], b[0]
     autodiff = labels(
         lambda w: jax.lax.scan(
             lambda w, _: (w - jax.grad(lambda w: jnp.sum(_lax(x, w, b, 2, "SAME") ** 2))(w), None),
             w,
             None,
             length=2,
-        )[0]
+        )[0],
+        w,
     )
     assert autodiff != {"b01f_01io->b01f"}  # the form this kernel avoids

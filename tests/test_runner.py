@@ -91,11 +91,13 @@ def test_load_run_errors_name_the_folder(tmp_path):
         load_run(tmp_path / "missing")
     with pytest.raises(RunError, match="not a modqn run folder"):
         load_run(tmp_path)
-    for seeds in ("missing", [], ["0"]):
+    for seeds in ("missing", [], ["0"], [True], 2):
         info = {"format": RUN_FORMAT} | ({} if seeds == "missing" else {"seeds": seeds})
         (tmp_path / "run.json").write_text(json.dumps(info))
         with pytest.raises(RunError, match=r"run\.json: 'seeds' must be a non-empty list"):
             load_run(tmp_path)
+    train_run(CONFIG, tmp_path, seeds=2, force=True, progress=False)  # a damaged run is replaced
+    assert load_run(tmp_path, "last").seeds == (0, 1)
 
 
 def test_select_best():

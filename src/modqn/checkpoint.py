@@ -57,8 +57,9 @@ def write_json_atomic(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def read_run_info(path: Path) -> dict:
-    """run.json of a run folder, or a RunError saying why the folder is not a run."""
+def read_run_info(path: Path, check_seeds: bool = True) -> dict:
+    """run.json of a run folder, or a RunError saying why the folder is not a run (or, with
+    `check_seeds`, why its seeds cannot be read)."""
     path = Path(path)
     if not path.exists():
         raise RunError(f"{path}: no such run folder")
@@ -74,9 +75,8 @@ def read_run_info(path: Path) -> dict:
     if info.get("format") != RUN_FORMAT:
         raise RunError(f"{info_path}: not a modqn run (format {info.get('format')!r})")
     seeds = info.get("seeds")
-    if not (
-        isinstance(seeds, list) and seeds and all(type(seed) is int for seed in seeds)
-    ):
+    readable = isinstance(seeds, list) and seeds and all(type(seed) is int for seed in seeds)
+    if check_seeds and not readable:
         raise RunError(f"{info_path}: 'seeds' must be a non-empty list of integers, got {seeds!r}")
     return info
 

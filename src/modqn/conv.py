@@ -47,13 +47,14 @@ def im2col_conv(
 
 
 def _unrolled_vmap(function: Callable) -> Callable:
-    """`function`, except that `jax.vmap` of it calls it once per element (a Python loop)."""
+    """`function`, except that `jax.vmap` of it calls it once per element (a Python loop),
+    under nested vmaps too (each element is a call of the same unrolled function)."""
     custom = jax.custom_batching.custom_vmap(function)
 
     @custom.def_vmap
     def rule(axis_size, in_batched, *args):
         outs = [
-            function(
+            custom(
                 *(arg[i] if batched else arg for arg, batched in zip(args, in_batched, strict=True))
             )
             for i in range(axis_size)
@@ -76,7 +77,8 @@ def _conv(x, kernel, padding, lhs_dilation=(1, 1), rhs_dilation=(1, 1), strides=
 def conv_gradients(
     x: jax.Array, kernel: jax.Array, g: jax.Array, strides: Sequence[int], padding: str
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(dx, dkernel, dbias) of `lax_conv(x, kernel, bias)` for the output cotangent g.
+    """(dx, dkernel, dbias) of lax's convolution of x [B, H, W, C] with kernel [KH, KW, C, F]
+    (strides, padding "SAME" or "VALID"), plus a bias [F], for the cotangent g [B, OH, OW, F].
 
     The same convolutions as autodiff's, written in the canonical (NHWC, HWIO) form: XLA's
     CPU backend rewrites autodiff's form (feature-major operands) into this one only outside
@@ -85,9 +87,14 @@ def conv_gradients(
     in and out channels swapped); dkernel correlates x, channels as the batch, with g
     dilated by the stride, the batch contracted as the feature.
     """
-    kh, kw, _, _ = kernel.shape
+    kh, kw, _, features = kernel.shape
     in_size, out_size = x.shape[1:3], g.shape[1:3]
     pads = lax.padtype_to_pads(in_size, (kh, kw), strides, padding)
+    expected = tuple(
+        (size + lo + hi - k) // s + 1
+        for size, k, s, (lo, hi) in zip(in_size, (kh, kw), strides, pads, strict=True)
+    )
+    assert g.shape == (x.shape[0], *expected, features), f"cotangent {g.shape}, output {expected}"
     dx_pads, dk_pads = [], []
     for size, out, k, s, (lo, _) in zip(in_size, out_size, (kh, kw), strides, pads, strict=True):
         before = k - 1 - lo
@@ -161,7 +168,7 @@ class KernelConv(nn.Module):
 
 def layer_conv(conv: str, stride: int) -> str:
     """The kernel of one layer: "mixed" is lax's convolution for the strided layers and
-    im2col for the stride-1 layer (whose input gradient lax's convolution computes slowly)."""
+    im2col for the stride-1 layer (faster there with VALID padding, docs/performance.md)."""
     if conv == "mixed":
         return "lax" if stride > 1 else "im2col"
     return conv

@@ -23,7 +23,7 @@ CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3,
 
 # Chosen by measurement (`modqn bench train`, docs/performance.md); others use "flax".
 # On XLA CPU lax's convolution wins for the strided layers, and with VALID padding im2col for
-# the stride-1 layer, whose input gradient lax computes slowly there ("mixed"). "lax" is
+# the stride-1 layer on its 4x4 map ("mixed"), in the training loop as outside it. "lax" is
 # flax's Conv unrolled per seed under vmap (flax's Conv turns into a slow grouped convolution).
 # Fusing the networks ("fused") measured no faster than unrolled.
 _AUTO_CONV = {("cpu", "VALID"): "mixed", ("cpu", "SAME"): "lax"}

@@ -95,7 +95,7 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
             raise ConfigError(
                 f"--force {out}: the folder is not a modqn run; refusing to delete it"
             )
-        ckpt.read_run_info(out)
+        ckpt.read_run_info(out, check_seeds=False)  # a run, even one whose seeds are damaged
         shutil.rmtree(out)
     elif resume:
         raise ConfigError(f"--resume {out}: no run there to resume")

@@ -317,15 +317,19 @@ def test_same_numbers_as_the_jax_core_driven_with_the_same_keys():
         assert episodes == (2 if not overrides else 6)  # max_steps=25: ends at 25, 50, 85, 110
 
 
-def test_compiled_rules_are_shared_and_the_cache_is_bounded():
+def test_compiled_rules_are_shared_and_the_cache_keeps_the_most_recently_used(monkeypatch):
     from modqn.env import gym_env
     from modqn.env.types import EnvParams
 
-    first = gym_env._jitted_for(EnvParams(max_steps=123))
-    assert gym_env._jitted_for(EnvParams(max_steps=123)) is first
-    for k in range(gym_env._JITTED_MAX):
-        gym_env._jitted_for(EnvParams(max_steps=1000 + k))
-    assert len(gym_env._JITTED) == gym_env._JITTED_MAX
-    recent = gym_env._jitted_for(EnvParams(max_steps=1000 + gym_env._JITTED_MAX - 1))
-    assert gym_env._jitted_for(EnvParams(max_steps=1000 + gym_env._JITTED_MAX - 1)) is recent
-    assert gym_env._jitted_for(EnvParams(max_steps=123)) is not first  # evicted, made anew
+    monkeypatch.setattr(gym_env, "_JITTED", {})
+    size = gym_env._JITTED_MAX
+    first = gym_env._jitted_for(EnvParams(max_steps=1))
+    assert gym_env._jitted_for(EnvParams(max_steps=1)) is first
+    second = gym_env._jitted_for(EnvParams(max_steps=2))
+    for k in range(3, size + 1):
+        gym_env._jitted_for(EnvParams(max_steps=k))
+    assert gym_env._jitted_for(EnvParams(max_steps=1)) is first  # used again: now the newest
+    gym_env._jitted_for(EnvParams(max_steps=size + 1))  # one too many: the oldest goes
+    assert len(gym_env._JITTED) == size
+    assert gym_env._jitted_for(EnvParams(max_steps=1)) is first
+    assert gym_env._jitted_for(EnvParams(max_steps=2)) is not second

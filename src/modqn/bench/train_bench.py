@@ -66,6 +66,23 @@ def _update_ms(config: Config, repeats: int) -> float:
     return _time_ms(lambda: update(state, batch), repeats)
 
 
+def _update_in_loop_ms(config: Config, repeats: int, updates: int = 4) -> float:
+    """One update inside a `lax.scan`, as the training loop runs its updates (one seed, a new
+    batch each time, so that nothing can be hoisted out of the loop; no `lax.cond`): XLA's
+    CPU backend compiles loop bodies apart, and autodiff's convolution gradients ran several
+    times slower there than in `_update_ms`."""
+    network = make_network(config.network)
+    state = init_learner(config, network, jax.random.key(0))
+    update = make_update(config, network)
+
+    @jax.jit
+    def run(state, batches):
+        return jax.lax.scan(lambda s, batch: (update(s, batch)[0], None), state, batches)[0]
+
+    batches = jax.vmap(_batch)(jax.random.split(jax.random.key(1), updates))
+    return _time_ms(lambda: run(state, batches), repeats) / updates
+
+
 def _acting_ms(config: Config, repeats: int) -> float:
     network = make_network(config.network)
     params = network.init(jax.random.key(0))
@@ -119,7 +136,8 @@ def run_train_bench(
     """Measure update and acting costs; returns (and with `json=True` prints) a flat dict.
 
     `ms_per_update` and `efficiency` are for the default ("auto") layout and convolution on
-    this backend; `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost.
+    this backend (`..._in_loop`: the same update inside a `lax.scan`, as training runs it);
+    `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost.
     """
     base = Config(network=NetworkConfig(padding=padding))
     default = make_network(base.network)
@@ -139,6 +157,7 @@ def run_train_bench(
         layouts[f"shared/{conv}"] = _update_ms(with_network(trunk="shared", conv=conv), repeats)
     default_name = f"{default.layout}/{default.conv}"
     ms_per_update = layouts[default_name]
+    ms_in_loop = _update_in_loop_ms(base, max(3, repeats // 4))
     per_seed = {str(s): _seeds_ms(base, s, max(3, repeats // s)) / s for s in seeds}
     # The matmul rate drifts on a shared machine: measure it again and keep the better figure.
     peak = max(peak, matmul_gflops(repeats=repeats))
@@ -152,6 +171,8 @@ def run_train_bench(
         "matmul_gflops": peak,
         "achieved_gflops": gflop_per_update / (ms_per_update / 1e3),
         "efficiency": gflop_per_update / (ms_per_update / 1e3) / peak,
+        "ms_per_update_in_loop": ms_in_loop,
+        "efficiency_in_loop": gflop_per_update / (ms_in_loop / 1e3) / peak,
         "layouts_ms_per_update": layouts,
         "acting_ms": _acting_ms(base, repeats),
         "seeds_ms_per_seed": per_seed,

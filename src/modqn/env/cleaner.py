@@ -77,7 +77,7 @@ class Cleaner:
         key_step, key_reset = jax.random.split(key)
         next_state, facts = transition(key_step, state, action, params)
         done = facts.terminated | facts.truncated
-        selected = skip_unless(done, _fresh_episode, next_state, key_reset, params)
+        selected = skip_unless(done, _fresh_episode, next_state, key_reset, params, done)
         info = {"collected": facts.collected, "done": done, "final_state": next_state}
         return (
             render_observation(selected),
@@ -131,9 +131,13 @@ class Cleaner:
         )
 
 
-def _fresh_episode(_ended: EnvState, key: jax.Array, params: EnvParams) -> EnvState:
-    """A new episode's state in place of an ended one (`skip_unless`'s update)."""
-    return reset_layout(key, params, True)
+def _fresh_episode(
+    _ended: EnvState, key: jax.Array, params: EnvParams, needed: jax.Array
+) -> EnvState:
+    """A new episode's state in place of an ended one (`skip_unless`'s update; under vmap it
+    runs for the whole batch, and `needed` spares the environments that did not end the
+    free-point sampler's fallback loop)."""
+    return reset_layout(key, params, needed)
 
 
 def reset_slots(batch: int) -> int:

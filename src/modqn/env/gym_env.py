@@ -88,8 +88,8 @@ def _jitted_for(params: EnvParams) -> _Jitted:
     """The compiled functions of `params`, shared by every adapter with the same rules; the
     functions of the `_JITTED_MAX` most recently used rule sets are kept."""
     key = _params_id(params)
-    jitted = _JITTED.pop(key, None) or _make_jitted(params)
-    _JITTED[key] = jitted
+    jitted = _JITTED.pop(key, None)
+    _JITTED[key] = jitted = _make_jitted(params) if jitted is None else jitted
     while len(_JITTED) > _JITTED_MAX:
         del _JITTED[next(iter(_JITTED))]
     return jitted

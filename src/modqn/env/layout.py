@@ -142,7 +142,8 @@ def reset_layout(key: jax.Array, params: EnvParams, needed: jax.Array | bool = T
     """A fresh episode's state on a new random layout ("World", "Agent and motion").
 
     `needed` False lets the free-point sampler skip its fallback loop for a state that will be
-    discarded (a reset slot of `Cleaner.step_batch_auto_reset` with no environment pending);
+    discarded (a vmapped `Cleaner.step_auto_reset`'s environments that did not end, a reset
+    slot of `Cleaner.step_batch_auto_reset` with no environment pending);
     the layout is drawn all the same, so the result for `needed` True does not depend on it.
     """
     unit, key_points = _draw(key, 2 + 4 * (MAX_OBSTACLES + MAX_CHARGERS))
