@@ -129,3 +129,13 @@ def test_the_shared_program_ignores_exactly_the_fields_it_drops():
     assert _lowered_chunk(host_only) == _lowered_chunk(CONFIG)
     read = CONFIG.replace(train=dataclasses.replace(CONFIG.train, learning_rate=1e-3))
     assert _lowered_chunk(read) != _lowered_chunk(CONFIG)
+
+
+def test_a_running_training_redraws_its_curve(tmp_path, monkeypatch):
+    import modqn.runner as runner
+
+    drawn = []
+    monkeypatch.setattr(runner, "_plot_curve", lambda out, path: drawn.append(path))
+    monkeypatch.setattr(runner, "PLOT_EVERY_S", -1.0)  # after every chunk
+    train_run(_with_steps(200), tmp_path / "live", seeds=2, progress=False)
+    assert len(drawn) == 200 // CONFIG.train.chunk_steps + 1  # each chunk, then the end

@@ -19,6 +19,9 @@ from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.train import StepMetrics, make_train, seed_keys
 from modqn.tree import where_leading
 
+PLOT_EVERY_S = 300.0
+"""A running training redraws its curve after a chunk when this long has passed."""
+
 METRIC_COLUMNS = (
     ["seed", "episode", "env_step"]
     + [f"ret_{o}" for o in OBJECTIVE_SHORT]
@@ -208,6 +211,7 @@ def train_run(
     ckpt.write_json_atomic(out / "run.json", info)
 
     bar = _progress(progress, tc.total_steps, step)
+    last_plot = time.perf_counter()
     try:
         while step < tc.total_steps:
             started = time.perf_counter()
@@ -226,6 +230,9 @@ def train_run(
             info["steps_done"] = step
             ckpt.write_json_atomic(out / "run.json", info)
             bar.advance(tc.chunk_steps, tc.chunk_steps / (time.perf_counter() - started), rows)
+            if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
+                _plot_curve(out, metrics_path)
+                last_plot = time.perf_counter()
     finally:
         bar.close()
         store.close()
