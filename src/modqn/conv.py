@@ -88,18 +88,16 @@ def conv_gradients(
     dilated by the stride, the batch contracted as the feature.
     """
     kh, kw, _, features = kernel.shape
-    in_size, out_size = x.shape[1:3], g.shape[1:3]
+    in_size = x.shape[1:3]
     pads = lax.padtype_to_pads(in_size, (kh, kw), strides, padding)
-    expected = tuple(
-        (size + lo + hi - k) // s + 1
-        for size, k, s, (lo, hi) in zip(in_size, (kh, kw), strides, pads, strict=True)
-    )
-    assert g.shape == (x.shape[0], *expected, features), f"cotangent {g.shape}, output {expected}"
-    dx_pads, dk_pads = [], []
-    for size, out, k, s, (lo, _) in zip(in_size, out_size, (kh, kw), strides, pads, strict=True):
+    expected, dx_pads, dk_pads = [], [], []
+    for size, k, s, (lo, hi) in zip(in_size, (kh, kw), strides, pads, strict=True):
+        out = (size + lo + hi - k) // s + 1
         before = k - 1 - lo
+        expected.append(out)
         dx_pads.append((before, size + k - 1 - (s * (out - 1) + 1) - before))
         dk_pads.append((lo, k + s * (out - 1) - size - lo))
+    assert g.shape == (x.shape[0], *expected, features), f"cotangent {g.shape}, output {expected}"
     flipped = jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2)
     dx = _conv(g, flipped, dx_pads, lhs_dilation=tuple(strides))
     x_t, g_t = x.transpose(3, 1, 2, 0), g.transpose(1, 2, 0, 3)
