@@ -102,6 +102,10 @@ class ReproduceArgs:
     """Evaluation episodes per model and priority set (default: the preset's)."""
     progress: bool = True
     """Show progress bars."""
+    parallel: Literal["auto", "on", "off"] = "auto"
+    """Train the two variants side by side in processes pinned to disjoint CPU cores (auto: on
+    the CPU backend with 2 or more cores, for runs of 20,000 steps or more), or one after
+    the other (off)."""
 
 
 @dataclass
@@ -205,7 +209,12 @@ def _reproduce(argv: list[str]) -> None:
 
     out = args.out or Path("runs") / f"reproduce-{args.preset}"
     reproduce(
-        args.preset, seeds=args.seeds, out=out, episodes=args.episodes, progress=args.progress
+        args.preset,
+        seeds=args.seeds,
+        out=out,
+        episodes=args.episodes,
+        progress=args.progress,
+        parallel=args.parallel,
     )
 
 
@@ -274,11 +283,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"modqn: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     from modqn.checkpoint import RunError
+    from modqn.parallel import WorkerError
     from modqn.play import PlayError
 
     try:
         HANDLERS[command](rest)
-    except (ConfigError, RunError, PlayError) as error:
+    except (ConfigError, RunError, PlayError, WorkerError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
     return 0

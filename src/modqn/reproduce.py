@@ -17,6 +17,7 @@ import numpy as np
 from modqn.config import PAPER_PRIORITY_SETS, Config
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.paper_results import paper_priority_sets, paper_sums
+from modqn.parallel import Job, Parallel, choose_core_groups, train_in_processes
 from modqn.reporting import (
     Table,
     colours,
@@ -38,23 +39,34 @@ def variant_config(config: Config, variant: str) -> Config:
     return config.replace(train=dataclasses.replace(config.train, decision_values=variant == "dv"))
 
 
-def train_variants(config: Config, seeds: int, out: Path, progress: bool) -> dict[str, Path]:
-    """Train (or resume, or find finished) out/dv and out/nodv."""
-    from modqn.runner import train_run
-
-    paths = {}
-    for variant in VARIANTS:
-        path = out / variant
-        resume = (path / "run.json").exists()
-        paths[variant] = train_run(
-            variant_config(config, variant),
-            path,
+def train_variants(
+    config: Config, seeds: int, out: Path, progress: bool, parallel: Parallel = "auto"
+) -> tuple[dict[str, Path], list[list[int]] | None]:
+    """Train (or resume, or find finished) out/dv and out/nodv: side by side in two processes
+    pinned to disjoint cores where `choose_core_groups` says so (on CPU), else one after the
+    other in this process. Returns the run folders and the core groups used (None: in turn)."""
+    jobs = [
+        Job(
+            name=variant,
+            config=variant_config(config, variant),
+            out=out / variant,
             seeds=seeds,
-            seed=0,
-            resume=resume,
-            progress=progress,
+            resume=(out / variant / "run.json").exists(),
         )
-    return paths
+        for variant in VARIANTS
+    ]
+    groups = choose_core_groups(len(jobs), parallel, config.train.total_steps)
+    if groups is not None:
+        train_in_processes(jobs, groups, logs=out, progress=progress)
+    else:
+        from modqn.runner import train_run
+
+        for job in jobs:
+            train_run(
+                job.config, job.out, job.seeds, job.seed, resume=job.resume, progress=progress
+            )
+    cores = None if groups is None else [sorted(g) for g in groups]
+    return {job.name: job.out for job in jobs}, cores
 
 
 def random_policy_returns(config: Config, episodes: int) -> np.ndarray:
@@ -138,6 +150,7 @@ def reproduce(
     out: Path = Path("runs/reproduce-quick"),
     episodes: int | None = None,
     progress: bool = True,
+    parallel: Parallel = "auto",
 ) -> Path:
     """Train MODQN-DV and MODQN over `seeds` seeds, evaluate under the paper's ten priority
     sets, and write tables, comparison, headline counts, MORL metrics and figures into out."""
@@ -151,7 +164,7 @@ def reproduce(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    paths = train_variants(config, seeds, out, progress)
+    paths, cores = train_variants(config, seeds, out, progress, parallel)
     trained = time.perf_counter()
     runs = {v: load_run(p, which="best") for v, p in paths.items()}
     sets = np.array(PAPER_PRIORITY_SETS, dtype=np.float64)
@@ -186,6 +199,7 @@ def reproduce(
         "eval_seed": config.eval.seed,
         "eval_max_steps": config.eval.max_steps,
         "runs": {v: str(p) for v, p in paths.items()},
+        "train_processes_cores": cores,
         "tables": {v: _jsonable(ours[v], ours[o]) for v, o in (("dv", "nodv"), ("nodv", "dv"))},
         "per_seed_mean_returns": {v: m.round(4).tolist() for v, m in per_model.items()},
         "summary": {v: summarise(r.returns[0], sets) for v, r in results.items()},

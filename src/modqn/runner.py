@@ -210,7 +210,7 @@ def train_run(
     info["steps_done"] = step
     ckpt.write_json_atomic(out / "run.json", info)
 
-    bar = _progress(progress, tc.total_steps, step)
+    bar = TrainProgress(progress, {"train": (tc.total_steps, step)})
     last_plot = time.perf_counter()
     try:
         while step < tc.total_steps:
@@ -229,7 +229,8 @@ def train_run(
             store.save(step, state, state.learner.params, best_params, meta)
             info["steps_done"] = step
             ckpt.write_json_atomic(out / "run.json", info)
-            bar.advance(tc.chunk_steps, tc.chunk_steps / (time.perf_counter() - started), rows)
+            steps_per_s = tc.chunk_steps / (time.perf_counter() - started)
+            bar.advance("train", tc.chunk_steps, steps_per_s, rows)
             if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
                 _plot_curve(out, metrics_path)
                 last_plot = time.perf_counter()
@@ -248,10 +249,12 @@ def _plot_curve(out: Path, metrics_path: Path) -> None:
     plot_training_curves({out.name or "run": [metrics_path]}, out / "training_curve.png")
 
 
-class _progress:
-    """A rich progress bar with steps/s and recent per-objective returns (or nothing)."""
+class TrainProgress:
+    """Rich progress bars, one per labelled run, with steps/s and recent per-objective returns
+    (or nothing when disabled)."""
 
-    def __init__(self, enabled: bool, total: int, done: int):
+    def __init__(self, enabled: bool, runs: dict[str, tuple[int, int]]):
+        """`runs`: label -> (total steps, steps already done)."""
         self.enabled = enabled
         if not enabled:
             return
@@ -264,16 +267,19 @@ class _progress:
         )
 
         self.progress = Progress(
-            TextColumn("[bold]train"),
+            TextColumn("[bold]{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),
             TimeRemainingColumn(),
             TextColumn("{task.fields[info]}"),
         )
         self.progress.start()
-        self.task = self.progress.add_task("train", total=total, completed=done, info="compiling")
+        self.tasks = {
+            label: self.progress.add_task(label, total=total, completed=done, info="compiling")
+            for label, (total, done) in runs.items()
+        }
 
-    def advance(self, steps: int, steps_per_s: float, rows: list[dict]) -> None:
+    def advance(self, label: str, steps: int, steps_per_s: float, rows: list[dict]) -> None:
         if not self.enabled:
             return
         recent = rows[-20:]
@@ -282,7 +288,7 @@ class _progress:
             for o in OBJECTIVE_SHORT:
                 parts.append(f"{o} {np.mean([float(r[f'ret_{o}']) for r in recent]):.1f}")
             parts.append(f"episodes {len(rows)}")
-        self.progress.update(self.task, advance=steps, info="  ".join(parts))
+        self.progress.update(self.tasks[label], advance=steps, info="  ".join(parts))
 
     def close(self) -> None:
         if self.enabled:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import json as json_module
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -110,9 +112,10 @@ def _seeds_ms(config: Config, num_seeds: int, repeats: int) -> float:
     return _time_ms(lambda: update(states, batches), repeats)
 
 
-def loop_steps_per_s(config: Config, steps: int = 500) -> float:
-    """Whole-loop environment steps per second of one seed (acting, env, replay, updates),
-    past the warm-up so that every `train_period` steps include a gradient update."""
+def _loop_timer(config: Config, steps: int = 500) -> Callable[[], float]:
+    """Compile one seed's training chunk and fill its replay memory; returns a function that
+    times one more chunk, in whole-loop environment steps per second (acting, env, replay,
+    updates), past the warm-up so that every `train_period` steps include a gradient update."""
     from modqn.train import make_train
 
     train = dataclasses.replace(
@@ -122,9 +125,85 @@ def loop_steps_per_s(config: Config, steps: int = 500) -> float:
     run_chunk = jax.jit(trainer.run_chunk)
     state, _ = run_chunk(trainer.init(jax.random.PRNGKey(0)), jnp.int32(0))  # compile, fill
     jax.block_until_ready(state)
-    start = time.perf_counter()
-    jax.block_until_ready(run_chunk(state, jnp.int32(steps)))
-    return steps / (time.perf_counter() - start)
+
+    def timed() -> float:
+        start = time.perf_counter()
+        jax.block_until_ready(run_chunk(state, jnp.int32(steps)))
+        return steps / (time.perf_counter() - start)
+
+    return timed
+
+
+def loop_steps_per_s(config: Config, steps: int = 500) -> float:
+    """Whole-loop environment steps per second of one seed in this process."""
+    return _loop_timer(config, steps)()
+
+
+def _loop_worker(argv: list[str]) -> None:
+    """One of `pinned_all_at_once`'s processes: one seed's whole loop, in steps per second."""
+    _ready_then_time(_loop_timer(Config(network=NetworkConfig(padding=argv[0]))))
+
+
+def _update_worker(argv: list[str]) -> None:
+    """One of `pinned_all_at_once`'s processes: the default update, in ms (median of 20)."""
+    config = Config(network=NetworkConfig(padding=argv[0]))
+    network = make_network(config.network)
+    state = init_learner(config, network, jax.random.key(0))
+    update = jax.jit(make_update(config, network))
+    batch = _batch(jax.random.key(1))
+    jax.block_until_ready(update(state, batch))
+
+    def timed() -> float:
+        times = []
+        for _ in range(20):
+            start = time.perf_counter()
+            jax.block_until_ready(update(state, batch))
+            times.append(time.perf_counter() - start)
+        return float(np.median(times) * 1e3)
+
+    _ready_then_time(timed)
+
+
+def _ready_then_time(timed: Callable[[], float]) -> None:
+    """Say "ready" (compiled and set up), wait for a line on stdin, print `timed()`."""
+    print("ready", flush=True)
+    sys.stdin.readline()
+    print(timed(), flush=True)
+
+
+def pinned_all_at_once(worker: str, padding: str) -> list[float] | None:
+    """`worker`'s figure (`_loop_worker` or `_update_worker`) in one process per core, each
+    pinned to its core as `modqn.parallel` pins its workers, all timed at the same moment once
+    every one is set up; None with fewer than 2 cores to pin to."""
+    import os
+
+    from modqn.parallel import core_groups, pinned_python
+
+    if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
+        return None
+    cores = os.sched_getaffinity(0)
+    pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "text": True}
+    procs = [
+        pinned_python(g, "modqn.bench.train_bench", worker, [padding], **pipes)
+        for g in core_groups(len(cores), cores)
+    ]
+    try:
+        for p in procs:
+            if p.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"a pinned {worker} process failed (exit code {p.wait()})")
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        return [float(p.stdout.readline()) for p in procs]
+    finally:
+        for p in procs:  # a closed stdin lets a waiting process go on and exit
+            p.stdin.close()
+        for p in procs:
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 def run_train_bench(
@@ -137,7 +216,10 @@ def run_train_bench(
 
     `ms_per_update` and `efficiency` are for the default ("auto") layout and convolution on
     this backend (`..._in_loop`: the same update inside a `lax.scan`, as training runs it);
-    `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost.
+    `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost,
+    `loop_env_steps_per_s` one seed's whole training loop in this process and
+    `pinned_processes_...` the update and the loop in one process per core, all at once
+    (`pinned_processes_efficiency`: their updates' GFLOP/s together, over the matmul rate).
     """
     base = Config(network=NetworkConfig(padding=padding))
     default = make_network(base.network)
@@ -178,6 +260,17 @@ def run_train_bench(
         "seeds_ms_per_seed": per_seed,
         "loop_env_steps_per_s": loop_steps_per_s(base),
     }
+    # One process per core, all at once (as the reproduction trains its two variants).
+    pinned_ms = pinned_all_at_once("_update_worker", padding)
+    pinned_loops = pinned_all_at_once("_loop_worker", padding)
+    result["pinned_processes_ms_per_update"] = pinned_ms
+    result["pinned_processes_efficiency"] = (
+        None if pinned_ms is None else sum(gflop_per_update / (ms / 1e3) for ms in pinned_ms) / peak
+    )
+    result["pinned_processes_loop_env_steps_per_s"] = pinned_loops
+    result["pinned_processes_total_env_steps_per_s"] = (
+        None if pinned_loops is None else sum(pinned_loops)
+    )
     if json:
         print(json_module.dumps(result))
     return result

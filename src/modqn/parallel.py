@@ -1,0 +1,272 @@
+"""Independent training runs side by side, in processes pinned to disjoint CPU cores.
+
+XLA's CPU backend spreads each operation of a program over its threads. For the paper's small
+networks at batch 32 that gains little: on a 2-core machine one process trains the quick preset
+only about 1.1 times faster on both cores than on one, while two processes pinned to one core
+each train together about 1.3 times faster than one process on both (figures in
+docs/performance.md). So on CPU, runs that do not depend on each other, such as the
+reproduction's two variants, train faster at the same time in separate processes, each with
+its own share of the cores, than one after the other. Each run's numbers do not depend on
+this: a run trained in a worker gives the same metrics as one trained in the caller's process.
+
+A worker is a new Python process that pins itself to its cores before anything starts JAX (so
+XLA sizes its thread pool to them); it trains with `modqn.runner.train_run` and writes its run
+folder as usual. The caller follows the workers through their run folders (run.json's
+`steps_done`, metrics.csv), shows one progress bar per run, and stops every worker (with
+SIGINT, so the last complete checkpoint stays the resume point) when one fails or it is
+interrupted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Literal
+
+from modqn.config import Config, ConfigError
+
+POLL_S = 1.0
+"""How often the caller looks at the workers' run folders."""
+
+STOP_GRACE_S = 60.0
+"""How long a stopped worker may take to finish its checkpoint before it is killed."""
+
+AUTO_MIN_STEPS = 20_000
+"""`auto` trains in parallel only runs at least this long: a worker's start and compilation
+take about half a minute, which a run as short as the smoke preset's does not win back."""
+
+Parallel = Literal["auto", "on", "off"]
+
+
+class WorkerError(RuntimeError):
+    """A training worker failed; the message names the run and holds the tail of its log."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One training run: `train_run(config, out, seeds, seed, resume)` in its own process."""
+
+    name: str
+    config: Config
+    out: Path
+    seeds: int
+    seed: int = 0
+    resume: bool = False
+
+    def spec(self) -> str:
+        return json.dumps(
+            {
+                "config": self.config.to_dict(),
+                "out": str(self.out),
+                "seeds": self.seeds,
+                "seed": self.seed,
+                "resume": self.resume,
+            }
+        )
+
+
+def core_groups(n: int, cores: set[int] | frozenset[int]) -> list[frozenset[int]] | None:
+    """Split `cores` into `n` disjoint groups as even as possible (the first groups take the
+    extra cores), or None when there are fewer cores than groups."""
+    if n < 1:
+        raise ValueError(f"n: must be positive, got {n}")
+    ordered = sorted(cores)
+    if len(ordered) < n:
+        return None
+    size, extra = divmod(len(ordered), n)
+    groups, start = [], 0
+    for i in range(n):
+        end = start + size + (i < extra)
+        groups.append(frozenset(ordered[start:end]))
+        start = end
+    return groups
+
+
+def choose_core_groups(n: int, parallel: Parallel, total_steps: int) -> list[frozenset[int]] | None:
+    """Core groups for `n` parallel runs of `total_steps` steps, or None to run them one
+    after the other.
+
+    auto: in parallel when JAX's default backend is the CPU, the platform can pin processes,
+    there is at least one core per run and the runs have at least AUTO_MIN_STEPS steps.
+    on: in parallel whatever the length, and an error where it cannot be done. off: never."""
+    if parallel not in ("auto", "on", "off"):
+        raise ConfigError(f"parallel: must be auto, on or off, got {parallel!r}")
+    if parallel == "off" or n < 2 or (parallel == "auto" and total_steps < AUTO_MIN_STEPS):
+        return None
+    import jax
+
+    why = None
+    if jax.default_backend() != "cpu":
+        why = f"the default backend is {jax.default_backend()}, not the CPU"
+    elif not hasattr(os, "sched_setaffinity"):
+        why = "this platform cannot pin a process to CPU cores"
+    groups = None if why else core_groups(n, os.sched_getaffinity(0))
+    if groups is None and why is None:
+        why = f"{n} runs need at least {n} CPU cores, this process may use {os.cpu_count()}"
+    if why and parallel == "on":
+        raise ConfigError(f"parallel on: {why}")
+    return groups
+
+
+def _worker_env() -> dict[str, str]:
+    """The caller's environment, plus its persistent compilation cache settings (set in code,
+    they would not reach a new process otherwise)."""
+    import jax
+
+    env = dict(os.environ)
+    cache_dir = jax.config.jax_compilation_cache_dir
+    if cache_dir:
+        env["JAX_COMPILATION_CACHE_DIR"] = str(cache_dir)
+        env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(
+            jax.config.jax_persistent_cache_min_compile_time_secs
+        )
+        env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = str(
+            jax.config.jax_persistent_cache_min_entry_size_bytes
+        )
+    return env
+
+
+# The process pins itself before it imports modqn (whose import starts JAX's CPU backend, which
+# sizes its thread pool to the cores the process may use at that moment).
+_PINNED_BOOT = (
+    "import importlib, os, sys; "
+    "os.sched_setaffinity(0, {int(c) for c in sys.argv[1].split(',')}); "
+    "getattr(importlib.import_module(sys.argv[2]), sys.argv[3])(sys.argv[4:])"
+)
+
+
+def pinned_python(
+    cores: frozenset[int], module: str, function: str, args: list[str], **popen
+) -> subprocess.Popen:
+    """A new Python process, pinned to `cores` before it imports anything of JAX, that calls
+    `module.function(args)`; `popen` goes to `subprocess.Popen`."""
+    cores_arg = ",".join(map(str, sorted(cores)))
+    return subprocess.Popen(
+        [sys.executable, "-c", _PINNED_BOOT, cores_arg, module, function, *args],
+        env=_worker_env(),
+        **popen,
+    )
+
+
+def _launch(job: Job, cores: frozenset[int], log: Path) -> subprocess.Popen:
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as f:
+        return pinned_python(
+            cores, "modqn.parallel", "_main", [job.spec()], stdout=f, stderr=subprocess.STDOUT
+        )
+
+
+def _steps_done(out: Path) -> int:
+    try:
+        return int(json.loads((out / "run.json").read_text())["steps_done"])
+    except (OSError, ValueError, KeyError, TypeError):  # not written yet
+        return 0
+
+
+def _log_tail(log: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(log.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return "(no log)"
+
+
+def _stop(procs: list[subprocess.Popen], interrupted: bool) -> None:
+    """Stop every running worker cleanly: SIGINT (a worker stops between or after checkpoints,
+    so its last complete checkpoint stays the resume point), then a kill for what still runs
+    after STOP_GRACE_S. After a Ctrl-C the workers, in the same process group, have had the
+    SIGINT already: they get a few seconds to stop on it before a second one."""
+    if interrupted:
+        deadline = time.monotonic() + 5.0
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+    running = [p for p in procs if p.poll() is None]
+    for p in running:
+        p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for p in running:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def train_in_processes(
+    jobs: list[Job], groups: list[frozenset[int]], logs: Path, progress: bool = True
+) -> list[Path]:
+    """Train every job at once, job i in a worker pinned to `groups[i]`; each worker's output
+    goes to `logs / f"{job.name}.log"`. Returns the run folders once all have finished.
+
+    Every run folder is checked before any worker starts (`prepare_run_dir`), so a bad folder
+    fails here, not in a worker. Raises WorkerError if a worker fails: the others are stopped
+    and keep their last complete checkpoint."""
+    from modqn.runner import TrainProgress, prepare_run_dir, read_metrics
+
+    if len(groups) != len(jobs):
+        raise ValueError(f"{len(jobs)} jobs need {len(jobs)} core groups, got {len(groups)}")
+    for job in jobs:
+        prepare_run_dir(job.out, job.config, job.seeds, job.seed, job.resume, force=False)
+    done = {job.name: _steps_done(job.out) if job.resume else 0 for job in jobs}
+    bar = TrainProgress(
+        progress, {job.name: (job.config.train.total_steps, done[job.name]) for job in jobs}
+    )
+    seen = {job.name: (done[job.name], time.perf_counter()) for job in jobs}
+    procs: list[subprocess.Popen] = []
+    interrupted = False
+    try:
+        for job, cores in zip(jobs, groups, strict=True):
+            procs.append(_launch(job, cores, logs / f"{job.name}.log"))
+        while True:
+            for job, proc in zip(jobs, procs, strict=True):
+                code = proc.poll()
+                if code not in (None, 0):
+                    log = logs / f"{job.name}.log"
+                    raise WorkerError(
+                        f"training {job.name} ({job.out}) failed with exit code {code}; "
+                        f"its log, {log}, ends with:\n{_log_tail(log)}"
+                    )
+                steps = _steps_done(job.out)
+                last_steps, last_time = seen[job.name]
+                if steps > last_steps:
+                    now = time.perf_counter()
+                    rate = (steps - last_steps) / (now - last_time)
+                    # (a line the worker is writing at this moment has missing fields)
+                    rows = [
+                        r for r in read_metrics(job.out / "metrics.csv") if None not in r.values()
+                    ]
+                    bar.advance(job.name, steps - last_steps, rate, rows)
+                    seen[job.name] = (steps, now)
+            if all(p.poll() == 0 for p in procs):
+                break
+            time.sleep(POLL_S)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        _stop(procs, interrupted)
+        bar.close()
+    return [job.out for job in jobs]
+
+
+def _main(argv: list[str]) -> None:
+    """A worker (started by `_launch`, pinned already): train the run of the JSON spec argv[0]."""
+    spec = json.loads(argv[0])
+    print(f"modqn worker: {spec['out']} on CPU cores {sorted(os.sched_getaffinity(0))}", flush=True)
+    from modqn.runner import train_run
+
+    train_run(
+        Config.from_dict(spec["config"]),
+        Path(spec["out"]),
+        seeds=spec["seeds"],
+        seed=spec["seed"],
+        resume=spec["resume"],
+        progress=False,
+    )

@@ -1,0 +1,113 @@
+"""Runs in pinned worker processes: the same numbers as in-process, pinning, failures, refusals."""
+
+import dataclasses
+import os
+
+import pytest
+
+from modqn import parallel
+from modqn.config import Config, ConfigError
+from modqn.parallel import Job, WorkerError, choose_core_groups, core_groups, train_in_processes
+from modqn.runner import train_run
+
+CONFIG = Config.smoke()  # 2 seeds: the program the runner and reproduction tests compile
+
+
+def _variant(dv: bool) -> Config:
+    return CONFIG.replace(train=dataclasses.replace(CONFIG.train, decision_values=dv))
+
+
+def test_core_groups_split_evenly_first_groups_take_the_extra():
+    assert core_groups(2, {0, 1}) == [{0}, {1}]
+    assert core_groups(2, {4, 0, 2, 1, 3}) == [{0, 1, 2}, {3, 4}]
+    assert core_groups(3, {0, 1, 2, 3}) == [{0, 1}, {2}, {3}]
+    assert core_groups(1, {0, 1}) == [{0, 1}]
+    assert core_groups(3, {0, 1}) is None
+    with pytest.raises(ValueError, match="n"):
+        core_groups(0, {0})
+
+
+def test_choose_core_groups(monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cores: None, raising=False)
+    long, short = parallel.AUTO_MIN_STEPS, parallel.AUTO_MIN_STEPS - 1
+    assert choose_core_groups(2, "auto", long) == [{0}, {1}]
+    assert choose_core_groups(2, "auto", short) is None  # not worth a worker's start
+    assert choose_core_groups(2, "on", short) == [{0}, {1}]
+    assert choose_core_groups(2, "off", long) is None
+    assert choose_core_groups(1, "on", long) is None  # one run: nothing to do side by side
+    with pytest.raises(ConfigError, match="parallel: must be auto, on or off, got 'yes'"):
+        choose_core_groups(2, "yes", long)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert choose_core_groups(2, "auto", long) is None
+    with pytest.raises(ConfigError, match="parallel on: 2 runs need at least 2 CPU cores"):
+        choose_core_groups(2, "on", long)
+
+
+@pytest.fixture
+def launched(monkeypatch):
+    """Every worker launched: (job name, process, log)."""
+    records = []
+    launch = parallel._launch
+
+    def recording(job, cores, log):
+        proc = launch(job, cores, log)
+        records.append((job.name, proc, log))
+        return proc
+
+    monkeypatch.setattr(parallel, "_launch", recording)
+    return records
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPU cores")
+def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, launched):
+    jobs = [
+        Job("dv", _variant(True), tmp_path / "workers" / "dv", seeds=2),
+        Job("nodv", _variant(False), tmp_path / "workers" / "nodv", seeds=2),
+    ]
+    groups = [frozenset({c}) for c in sorted(os.sched_getaffinity(0))[:2]]
+    outs = train_in_processes(jobs, groups, logs=tmp_path / "workers", progress=False)
+    assert outs == [job.out for job in jobs]
+    assert [name for name, _, _ in launched] == ["dv", "nodv"]
+    for (_, proc, log), job, cores in zip(launched, jobs, groups, strict=True):
+        assert proc.returncode == 0
+        said = [line for line in log.read_text().splitlines() if "modqn worker:" in line]
+        assert said == [f"modqn worker: {job.out} on CPU cores {sorted(cores)}"]  # its affinity
+    for job in jobs:
+        here = train_run(job.config, tmp_path / "here" / job.name, seeds=2, progress=False)
+        assert (job.out / "metrics.csv").read_text() == (here / "metrics.csv").read_text()
+        assert (job.out / "run.json").read_text() == (here / "run.json").read_text()
+
+
+def test_a_failing_worker_names_its_run_and_log_and_stops_the_others(
+    tmp_path, launched, monkeypatch
+):
+    jobs = [
+        Job("dv", _variant(True), tmp_path / "dv", seeds=2),
+        Job("broken", _variant(False), tmp_path / "broken", seeds=2),
+    ]
+    spec = Job.spec
+    monkeypatch.setattr(Job, "spec", lambda job: "{not json" if job.name == "broken" else spec(job))
+    monkeypatch.setattr(parallel, "STOP_GRACE_S", 30.0)
+    groups = [frozenset(os.sched_getaffinity(0))] * 2
+    with pytest.raises(WorkerError) as error:
+        train_in_processes(jobs, groups, logs=tmp_path, progress=False)
+    message = str(error.value)
+    assert f"training broken ({tmp_path / 'broken'}) failed with exit code 1" in message
+    assert str(tmp_path / "broken.log") in message and "JSONDecodeError" in message
+    assert [name for name, _, _ in launched] == ["dv", "broken"]
+    assert all(proc.poll() is not None for _, proc, _ in launched)  # nothing left running
+
+
+def test_a_bad_run_folder_fails_before_any_worker_starts(tmp_path, launched):
+    taken = tmp_path / "nodv"
+    taken.mkdir()
+    (taken / "notes.txt").write_text("mine")
+    jobs = [
+        Job("dv", _variant(True), tmp_path / "dv", seeds=2),
+        Job("nodv", _variant(False), taken, seeds=2),
+    ]
+    with pytest.raises(ConfigError, match="already exists and is not empty"):
+        train_in_processes(jobs, [frozenset({0})] * 2, logs=tmp_path, progress=False)
+    assert launched == [] and (taken / "notes.txt").read_text() == "mine"
+    assert not (tmp_path / "dv").exists()
