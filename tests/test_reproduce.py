@@ -50,6 +50,13 @@ def test_reproduce_resumes_a_finished_folder(reproduced):
     assert (reproduced / "dv" / "metrics.csv").read_text() == before
 
 
+def test_reproduce_refuses_a_finished_folder_of_other_settings(reproduced):
+    before = (reproduced / "dv" / "metrics.csv").read_text()
+    with pytest.raises(ConfigError, match="the run has seeds \\[0, 1\\]"):
+        reproduce("smoke", seeds=3, out=reproduced, episodes=2, progress=False)
+    assert (reproduced / "dv" / "metrics.csv").read_text() == before
+
+
 def test_evaluate_runs(reproduced, capsys):
     runs = [reproduced / "dv", reproduced / "nodv"]
     out = evaluate_runs(runs, priorities=(0.5, 0.3, 0.2), episodes=2, json=True)

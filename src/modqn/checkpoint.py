@@ -78,6 +78,8 @@ def read_run_info(path: Path, check_seeds: bool = True) -> dict:
     readable = isinstance(seeds, list) and seeds and all(type(seed) is int for seed in seeds)
     if check_seeds and not readable:
         raise RunError(f"{info_path}: 'seeds' must be a non-empty list of integers, got {seeds!r}")
+    if readable:
+        info.setdefault("seed", seeds[0])  # the first seed, also for runs that do not say it
     return info
 
 

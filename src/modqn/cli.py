@@ -162,7 +162,7 @@ def _train(argv: list[str]) -> None:
             config=read_config(known.resume),
             variant=info.get("variant", "dv"),
             seeds=len(info["seeds"]),
-            seed=info.get("seed", 0),
+            seed=info["seed"],
         )
     else:
         default = TrainArgs(config=Config.preset_named(known.preset or "quick"))

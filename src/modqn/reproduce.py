@@ -55,18 +55,32 @@ def train_variants(
         )
         for variant in VARIANTS
     ]
-    groups = choose_core_groups(len(jobs), parallel, config.train.total_steps)
+    pending = [job for job in jobs if not _finished(job)]
+    groups = choose_core_groups(len(pending), parallel, config.train.total_steps)
     if groups is not None:
-        train_in_processes(jobs, groups, logs=out, progress=progress)
+        train_in_processes(pending, groups, logs=out, progress=progress)
     else:
         from modqn.runner import train_run
 
-        for job in jobs:
+        for job in pending:
             train_run(
                 job.config, job.out, job.seeds, job.seed, resume=job.resume, progress=progress
             )
     cores = None if groups is None else [sorted(g) for g in groups]
     return {job.name: job.out for job in jobs}, cores
+
+
+def _finished(job: Job) -> bool:
+    """Whether job's run folder holds the finished run of job's config (checked as a resume
+    is: a finished run of another config is an error, not a result)."""
+    from modqn.checkpoint import read_run_info
+    from modqn.runner import prepare_run_dir
+
+    if not job.resume:
+        return False
+    prepare_run_dir(job.out, job.config, job.seeds, job.seed, resume=True, force=False)
+    info = read_run_info(job.out)
+    return info["status"] == "complete" and info["steps_done"] >= job.config.train.total_steps
 
 
 def random_policy_returns(config: Config, episodes: int) -> np.ndarray:

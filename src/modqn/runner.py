@@ -83,9 +83,9 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                     f"--resume {out}: the run was made with a different config; "
                     "resume with the same settings (only train.total_steps may grow)"
                 )
-            if len(info["seeds"]) != seeds or info.get("seed", 0) != seed:
+            if len(info["seeds"]) != seeds or info["seed"] != seed:
                 raise ConfigError(
-                    f"--resume {out}: the run has seeds {info['seeds']} (base {info.get('seed')}), "
+                    f"--resume {out}: the run has seeds {info['seeds']} (base {info['seed']}), "
                     f"not {seeds} seeds from base {seed}"
                 )
             return True
