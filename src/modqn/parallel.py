@@ -109,7 +109,8 @@ def choose_core_groups(n: int, parallel: Parallel, total_steps: int) -> list[fro
         why = "this platform cannot pin a process to CPU cores"
     groups = None if why else core_groups(n, os.sched_getaffinity(0))
     if groups is None and why is None:
-        why = f"{n} runs need at least {n} CPU cores, this process may use {os.cpu_count()}"
+        usable = len(os.sched_getaffinity(0))
+        why = f"{n} runs need at least {n} CPU cores, this process may use {usable}"
     if why and parallel == "on":
         raise ConfigError(f"parallel on: {why}")
     return groups
@@ -225,6 +226,7 @@ def train_in_processes(
         for job, cores in zip(jobs, groups, strict=True):
             procs.append(_launch(job, cores, logs / f"{job.name}.log"))
         while True:
+            finished = all(p.poll() == 0 for p in procs)  # then one last look at the folders
             for job, proc in zip(jobs, procs, strict=True):
                 code = proc.poll()
                 if code not in (None, 0):
@@ -244,7 +246,7 @@ def train_in_processes(
                     ]
                     bar.advance(job.name, steps - last_steps, rate, rows)
                     seen[job.name] = (steps, now)
-            if all(p.poll() == 0 for p in procs):
+            if finished:
                 break
             time.sleep(POLL_S)
     except KeyboardInterrupt:
