@@ -3,11 +3,12 @@
 XLA's CPU backend spreads each operation of a program over its threads. For the paper's small
 networks at batch 32 that gains little: on a 2-core machine one process trains the quick preset
 only about 1.1 times faster on both cores than on one, while two processes pinned to one core
-each train together about 1.3 times faster than one process on both (figures in
+each train together about 1.3 times faster than one process on both (the paper preset, whose
+larger convolutions use both threads better, about as fast either way; figures in
 docs/performance.md). So on CPU, runs that do not depend on each other, such as the
-reproduction's two variants, train faster at the same time in separate processes, each with
-its own share of the cores, than one after the other. Each run's numbers do not depend on
-this: a run trained in a worker gives the same metrics as one trained in the caller's process.
+reproduction's two variants, train at the same time in separate processes, each with its own
+share of the cores, rather than one after the other. Each run's numbers do not depend on this:
+a run trained in a worker gives the same metrics as one trained in the caller's process.
 
 A worker is a new Python process that pins itself to its cores before anything starts JAX (so
 XLA sizes its thread pool to them); it trains with `modqn.runner.train_run` and writes its run
