@@ -103,9 +103,7 @@ class ReproduceArgs:
     progress: bool = True
     """Show progress bars."""
     parallel: Literal["auto", "on", "off"] = "auto"
-    """Train the two variants side by side in processes pinned to disjoint CPU cores (auto: on
-    the CPU backend with 2 or more cores, for runs of 20,000 steps or more), or one after
-    the other (off)."""
+    """Train the variants side by side, a pinned process each (auto: CPU, 2+ cores, 20k+ steps)."""
 
 
 @dataclass
