@@ -138,4 +138,11 @@ def test_a_running_training_redraws_its_curve(tmp_path, monkeypatch):
     monkeypatch.setattr(runner, "_plot_curve", lambda out, path: drawn.append(path))
     monkeypatch.setattr(runner, "PLOT_EVERY_S", -1.0)  # after every chunk
     train_run(_with_steps(200), tmp_path / "live", seeds=2, progress=False)
-    assert len(drawn) == 200 // CONFIG.train.chunk_steps + 1  # each chunk, then the end
+    assert len(drawn) == 200 // CONFIG.train.chunk_steps  # each chunk; the last is the end's
+    drawn.clear()
+    monkeypatch.setattr(runner, "PLOT_EVERY_S", 1e9)  # never during the run
+    train_run(_with_steps(200), tmp_path / "short", seeds=2, progress=False)
+    assert len(drawn) == 1  # at the end
+    drawn.clear()
+    train_run(_with_steps(200), tmp_path / "short", seeds=2, resume=True, progress=False)
+    assert len(drawn) == 1  # a finished run resumed: nothing trained, the curve drawn again

@@ -211,7 +211,7 @@ def train_run(
     ckpt.write_json_atomic(out / "run.json", info)
 
     bar = TrainProgress(progress, {"train": (tc.total_steps, step)})
-    last_plot = time.perf_counter()
+    last_plot, plotted_step = time.perf_counter(), None
     try:
         while step < tc.total_steps:
             started = time.perf_counter()
@@ -233,13 +233,14 @@ def train_run(
             bar.advance("train", tc.chunk_steps, steps_per_s, rows)
             if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
                 _plot_curve(out, metrics_path)
-                last_plot = time.perf_counter()
+                last_plot, plotted_step = time.perf_counter(), step
     finally:
         bar.close()
         store.close()
     info["status"] = "complete"
     ckpt.write_json_atomic(out / "run.json", info)
-    _plot_curve(out, metrics_path)
+    if plotted_step != step:  # not drawn after the last chunk already
+        _plot_curve(out, metrics_path)
     return out
 
 
