@@ -2,6 +2,7 @@
 
 import dataclasses
 import os
+import subprocess
 
 import pytest
 
@@ -111,3 +112,28 @@ def test_a_bad_run_folder_fails_before_any_worker_starts(tmp_path, launched):
         train_in_processes(jobs, [frozenset({0})] * 2, logs=tmp_path, progress=False)
     assert launched == [] and (taken / "notes.txt").read_text() == "mine"
     assert not (tmp_path / "dv").exists()
+
+
+def test_a_pinned_process_stops_on_sigint_even_when_its_caller_ignores_it():
+    import signal
+
+    ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a shell's background job
+    try:
+        proc = parallel.pinned_python(  # input() waits on the open pipe until stopped
+            frozenset(os.sched_getaffinity(0)),
+            "builtins",
+            "input",
+            [],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+    finally:
+        signal.signal(signal.SIGINT, ignored)
+    assert proc.stdout.read(2) == b"[]"  # its prompt: it is waiting
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode != 0 and b"KeyboardInterrupt" in err

@@ -136,9 +136,12 @@ def _worker_env() -> dict[str, str]:
 
 
 # The process pins itself before it imports modqn (whose import starts JAX's CPU backend, which
-# sizes its thread pool to the cores the process may use at that moment).
+# sizes its thread pool to the cores the process may use at that moment). It also takes SIGINT
+# as KeyboardInterrupt even where the caller ignores SIGINT (a background job of a shell): that
+# is how a worker is stopped cleanly.
 _PINNED_BOOT = (
-    "import importlib, os, sys; "
+    "import importlib, os, signal, sys; "
+    "signal.signal(signal.SIGINT, signal.default_int_handler); "
     "os.sched_setaffinity(0, {int(c) for c in sys.argv[1].split(',')}); "
     "getattr(importlib.import_module(sys.argv[2]), sys.argv[3])(sys.argv[4:])"
 )
