@@ -195,8 +195,13 @@ def _stop(procs: list[subprocess.Popen], interrupted: bool) -> None:
     running = [p for p in procs if p.poll() is None]
     for p in running:
         p.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + STOP_GRACE_S
-    for p in running:
+    wait_or_kill(running, STOP_GRACE_S)
+
+
+def wait_or_kill(procs: list[subprocess.Popen], timeout_s: float) -> None:
+    """Wait for every process, killing those still running `timeout_s` from now."""
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
         try:
             p.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:

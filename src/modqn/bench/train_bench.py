@@ -60,12 +60,17 @@ def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
     return 2.0 * size**3 / (_time_ms(lambda: matmul(a), repeats) / 1e3) / 1e9
 
 
-def _update_ms(config: Config, repeats: int) -> float:
+def _update_call(config: Config) -> Callable[[], object]:
+    """One jitted gradient update of `config`'s networks on a fixed batch, as a call."""
     network = make_network(config.network)
     state = init_learner(config, network, jax.random.key(0))
     update = jax.jit(make_update(config, network))
     batch = _batch(jax.random.key(1))
-    return _time_ms(lambda: update(state, batch), repeats)
+    return lambda: update(state, batch)
+
+
+def _update_ms(config: Config, repeats: int) -> float:
+    return _time_ms(_update_call(config), repeats)
 
 
 def _update_in_loop_ms(config: Config, repeats: int, updates: int = 4) -> float:
@@ -146,22 +151,9 @@ def _loop_worker(argv: list[str]) -> None:
 
 def _update_worker(argv: list[str]) -> None:
     """One of `pinned_all_at_once`'s processes: the default update, in ms (median of 20)."""
-    config = Config(network=NetworkConfig(padding=argv[0]))
-    network = make_network(config.network)
-    state = init_learner(config, network, jax.random.key(0))
-    update = jax.jit(make_update(config, network))
-    batch = _batch(jax.random.key(1))
-    jax.block_until_ready(update(state, batch))
-
-    def timed() -> float:
-        times = []
-        for _ in range(20):
-            start = time.perf_counter()
-            jax.block_until_ready(update(state, batch))
-            times.append(time.perf_counter() - start)
-        return float(np.median(times) * 1e3)
-
-    _ready_then_time(timed)
+    call = _update_call(Config(network=NetworkConfig(padding=argv[0])))
+    jax.block_until_ready(call())  # compiled before "ready"
+    _ready_then_time(lambda: _time_ms(call, 20))
 
 
 def _ready_then_time(timed: Callable[[], float]) -> None:
@@ -177,7 +169,7 @@ def pinned_all_at_once(worker: str, padding: str) -> list[float] | None:
     every one is set up; None with fewer than 2 cores to pin to."""
     import os
 
-    from modqn.parallel import core_groups, pinned_python
+    from modqn.parallel import core_groups, pinned_python, wait_or_kill
 
     if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
         return None
@@ -198,12 +190,7 @@ def pinned_all_at_once(worker: str, padding: str) -> list[float] | None:
     finally:
         for p in procs:  # a closed stdin lets a waiting process go on and exit
             p.stdin.close()
-        for p in procs:
-            try:
-                p.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        wait_or_kill(procs, 60.0)
 
 
 def run_train_bench(
