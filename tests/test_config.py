@@ -27,6 +27,7 @@ from modqn.config import (
         ({"priorities": (1.0, 1.0)}, "train.priorities"),
         ({"total_steps": 15_000, "chunk_steps": 10_000}, "train.total_steps"),
         ({"num_envs": 3}, "train.num_envs"),
+        ({"grad_clip": "per_layer"}, "train.grad_clip"),
     ],
 )
 def test_bad_train_values_name_the_field(overrides, field):
@@ -67,6 +68,12 @@ def test_config_round_trips_through_dict():
         train=dataclasses.replace(Config.smoke().train, priorities=(0.5, 0.3, 0.2))
     )
     assert Config.from_dict(config.to_dict()) == config
+
+
+def test_a_config_written_before_grad_clip_reads_as_global_clipping():
+    data = Config.paper().to_dict()
+    assert data["train"].pop("grad_clip") == "per_tensor"
+    assert Config.from_dict(data).train.grad_clip == "global"
 
 
 def test_check_priorities():

@@ -1,13 +1,22 @@
 """Tests for one gradient update and the target update."""
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from modqn.config import Config, NetworkConfig, TrainConfig
-from modqn.learner import init_learner, make_update, update_target
+from modqn.learner import (
+    clip_by_tensor_norm,
+    init_learner,
+    make_optimizer,
+    make_update,
+    update_target,
+)
 from modqn.networks import make_network
 from modqn.replay import Transition
 
@@ -109,3 +118,33 @@ def test_clipping_disabled_and_shared_trunk():
     new, metrics = jax.jit(update)(state, _batch(3))
     assert _differs(new.params["trunk"], state.params["trunk"])
     assert float(metrics["grad_norm"]) > 0
+
+
+def test_tensor_norm_clipping_scales_only_the_tensors_above_the_norm():
+    # The reference's baselines DQN clips each variable's gradient apart (tf.clip_by_norm).
+    grads = {"big": jnp.array([12.0, 16.0]), "small": jnp.array([3.0, 4.0])}  # norms 20, 5
+    clipped, _ = clip_by_tensor_norm(10.0).update(grads, optax.EmptyState())
+    np.testing.assert_allclose(clipped["big"], [6.0, 8.0], rtol=1e-6)
+    np.testing.assert_array_equal(clipped["small"], grads["small"])
+    zero, _ = clip_by_tensor_norm(10.0).update({"z": jnp.zeros(3)}, optax.EmptyState())
+    np.testing.assert_array_equal(zero["z"], 0.0)
+
+
+@pytest.mark.parametrize("grad_clip", ["per_tensor", "global"])
+def test_optimizer_clips_as_configured(grad_clip):
+    # Adam's first step is -lr * g / (|g| + eps): with eps far above |g|, it is -lr * g / eps,
+    # so the update shows the clipped gradient itself.
+    lr, eps = 1e-3, 1e6
+    train = dataclasses.replace(
+        CONFIG.train, learning_rate=lr, adam_eps=eps, max_grad_norm=10.0, grad_clip=grad_clip
+    )
+    optimizer = make_optimizer(CONFIG.replace(train=train))
+    params = {"big": jnp.zeros(2), "small": jnp.zeros(2)}
+    grads = {"big": jnp.array([12.0, 16.0]), "small": jnp.array([3.0, 4.0])}  # norms 20, 5
+    updates, _ = optimizer.update(grads, optimizer.init(params), params)
+    if grad_clip == "per_tensor":
+        expected = {"big": grads["big"] / 2, "small": grads["small"]}
+    else:
+        expected = jax.tree.map(lambda g: g * 10.0 / np.sqrt(20.0**2 + 5.0**2), grads)
+    for name in grads:
+        np.testing.assert_allclose(updates[name], -lr * expected[name] / eps, rtol=1e-4)

@@ -146,7 +146,9 @@ class TrainConfig:
     huber: bool = True
     """Huber (the reference) instead of squared TD errors."""
     max_grad_norm: float = 10.0
-    """Global gradient-norm clip (0 disables)."""
+    """Gradient-norm clip (0 disables)."""
+    grad_clip: Literal["per_tensor", "global"] = "per_tensor"
+    """'per_tensor': each gradient array apart (the reference's baselines DQN); 'global': all."""
     reward_coupling: float = 0.1
     """Each objective learns from r_i + coupling * sum_j r_j (the reference's 0.1)."""
     decision_values: bool = True
@@ -188,6 +190,11 @@ class TrainConfig:
         _require(self.learning_starts >= 0, "train.learning_starts", "must be non-negative")
         _require(self.epsilon_decay_steps > 0, "train.epsilon_decay_steps", "must be positive")
         _require(self.max_grad_norm >= 0, "train.max_grad_norm", "must be non-negative")
+        _require(
+            self.grad_clip in ("per_tensor", "global"),
+            "train.grad_clip",
+            f"must be per_tensor or global, got {self.grad_clip!r}",
+        )
         _require(self.mu_scale >= 0, "train.mu_scale", "must be non-negative")
         _require(
             self.exploration in ("per_objective", "epsilon_greedy"),
@@ -303,6 +310,8 @@ class Config:
     def from_dict(data: dict) -> Config:
         try:
             train = dict(data["train"])
+            # Configs written before train.grad_clip existed clipped by the global norm.
+            train.setdefault("grad_clip", "global")
             train["priorities"] = tuple(train["priorities"])
             return Config(
                 env=EnvConfig(**data["env"]),

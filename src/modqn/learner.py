@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 import optax
 from flax import struct
 
@@ -23,13 +24,32 @@ class LearnerState:
     opt_state: optax.OptState
 
 
+def clip_by_tensor_norm(max_norm: float) -> optax.GradientTransformation:
+    """Each gradient array g scaled to an L2 norm of at most max_norm:
+    g * max_norm / max(||g||, max_norm), TensorFlow's `clip_by_norm`, which the reference's
+    baselines DQN applies to every variable's gradient apart."""
+
+    def update(updates, state, params=None):
+        del params
+
+        def clip(g: jax.Array) -> jax.Array:
+            return g * (max_norm / jnp.maximum(jnp.sqrt(jnp.sum(jnp.square(g))), max_norm))
+
+        return jax.tree.map(clip, updates), state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
+
+
 def make_optimizer(config: Config) -> optax.GradientTransformation:
-    """Adam (learning_rate, adam_eps) after global-norm clipping (max_grad_norm; 0 disables)."""
+    """Adam (learning_rate, adam_eps) after clipping the gradients (max_grad_norm, per tensor
+    or global as grad_clip says; 0 disables)."""
     train = config.train
     adam = optax.adam(train.learning_rate, eps=train.adam_eps)
-    if train.max_grad_norm > 0:
+    if train.max_grad_norm <= 0:
+        return adam
+    if train.grad_clip == "global":
         return optax.chain(optax.clip_by_global_norm(train.max_grad_norm), adam)
-    return adam
+    return optax.chain(clip_by_tensor_norm(train.max_grad_norm), adam)
 
 
 def init_learner(config: Config, network: Network, key: jax.Array) -> LearnerState:
