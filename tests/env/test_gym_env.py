@@ -273,6 +273,21 @@ def test_parameter_overrides():
         CleanerEnv(max_charger=3)
 
 
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"max_obstacles": 6}, "max_obstacles"),  # 5 slots: 6 would skew the count
+        ({"min_chargers": 3, "max_chargers": 2}, "max_chargers"),
+        ({"max_chargers": 4}, "max_chargers"),
+        ({"min_obstacles": -1}, "min_obstacles"),
+        ({"max_steps": 0}, "max_steps"),
+    ],
+)
+def test_impossible_rules_name_the_field(overrides, field):
+    with pytest.raises(ValueError, match=field):
+        CleanerEnv(**overrides)
+
+
 def test_same_numbers_as_the_jax_core_driven_with_the_same_keys():
     # The adapter's key stream: one key per reset from np_random, split once per reset and step.
     core = Cleaner()

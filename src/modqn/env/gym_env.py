@@ -18,6 +18,7 @@ from jax import lax
 from modqn.env import Cleaner, EnvParams, EnvState, render_observation
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
 from modqn.env.packing import pack, unpack
+from modqn.env.types import check_counts
 from modqn.env.viewer import compose_frame
 
 _ENV = Cleaner()
@@ -226,6 +227,7 @@ class CleanerEnv(gym.Env):
                 f"unknown Cleaner parameter(s) {unknown}; EnvParams has {sorted(fields)}"
             )
         self.params = params.replace(**param_overrides) if param_overrides else params
+        check_counts(self.params)
         self._jitted = _jitted_for(self.params)
         self.render_mode = render_mode
         self.render_size = int(render_size)

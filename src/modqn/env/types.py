@@ -78,3 +78,19 @@ def border_walls() -> jax.Array:
         [[-c, 0.0, h, FLOOR_HALF], [c, 0.0, h, FLOOR_HALF], [0.0, c, span, h], [0.0, -c, span, h]],
         dtype=jnp.float32,
     )
+
+
+def check_counts(params: EnvParams) -> None:
+    """Raise a ValueError naming the fields if an obstacle or charger count range cannot be
+    drawn as `EnvParams` says (layouts have MAX_OBSTACLES and MAX_CHARGERS slots; a larger
+    maximum would silently pile its excess probability onto the largest count)."""
+    from modqn.env.constants import MAX_CHARGERS, MAX_OBSTACLES
+
+    for name, cap in (("obstacles", MAX_OBSTACLES), ("chargers", MAX_CHARGERS)):
+        low, high = getattr(params, f"min_{name}"), getattr(params, f"max_{name}")
+        if not 0 <= low <= high <= cap:
+            raise ValueError(
+                f"min_{name}/max_{name}: need 0 <= min <= max <= {cap}, got {low}..{high}"
+            )
+    if params.max_steps <= 0:
+        raise ValueError(f"max_steps: must be positive, got {params.max_steps}")
