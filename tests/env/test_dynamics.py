@@ -219,6 +219,20 @@ def test_charger_contact_uses_the_skin_distance():
     assert float(facts[0].reward[2]) == 0.0
 
 
+def test_wall_contact_uses_the_skin_distance_and_never_turns_the_agent():
+    # Moving along the right wall: 0.507 from its face is a contact (<= 0.51), 0.52 is not.
+    for gap, ca in ((0.507, -1.0), (0.52, 0.0)):
+        state, facts = _run(_open([WALL_X - gap, 0.0], angle=math.pi / 2), [1])
+        assert float(facts[0].reward[0]) == ca
+        np.testing.assert_allclose(state.agent_pos, [WALL_X - gap, 0.1], atol=1e-6)
+        assert float(state.agent_angle) == np.float32(math.pi / 2)
+    # Into the wall at 45 degrees: it slides and stops against it, its heading unchanged.
+    state = _open([WALL_X - 0.6, 0.0], angle=math.pi / 4)
+    state, facts = _run(state, [1, 1, 1])
+    assert [float(f.reward[0]) for f in facts][-1] == -1.0
+    assert float(state.agent_angle) == np.float32(math.pi / 4)
+
+
 def test_low_energy_penalty_from_step_900_and_termination_at_step_1000():
     state = _open([WALL_X - REST_DISTANCE, 0.0])  # pushes against the wall: no charger
     _, (states, facts) = _rollout_1000(jax.random.key(0), state, jnp.ones(1000, jnp.int32), PARAMS)
