@@ -32,9 +32,27 @@ def test_reset_draws_layouts_within_the_spec_ranges():
         assert np.all(rects == np.round(rects))
         assert set(np.unique(rects[:, :2])) == set(range(-6, 7))
         assert set(np.unique(rects[:, 2:])) == set(range(1, half_max + 1))
-    np.testing.assert_array_equal(states.solids[0, :4], border_walls())
+    np.testing.assert_array_equal(
+        states.solids[:, :4], np.broadcast_to(border_walls(), (2000, 4, 4))
+    )
+    # Charger counts uniform too: each of 1, 2 near 1000 of 2000.
+    assert np.all(np.bincount(charger_count)[1:] > 850)
     assert states.solids.shape == (2000, NUM_SOLIDS, 4)
     assert states.chargers.shape == (2000, MAX_CHARGERS, 4)
+
+
+def test_border_walls_are_the_spec_rectangles():
+    # (cx, cy, hx, hy): left/right cover x in [-8.5, -7.5] / [7.5, 8.5] for y in [-7.5, 7.5];
+    # bottom/top cover y in [-8.5, -7.5] / [7.5, 8.5] for x in [-8.5, 8.5].
+    walls = np.asarray(border_walls())
+    lo, hi = walls[:, :2] - walls[:, 2:], walls[:, :2] + walls[:, 2:]
+    expected = {
+        ((-8.5, -7.5), (-7.5, 7.5)),
+        ((7.5, -7.5), (8.5, 7.5)),
+        ((-8.5, -8.5), (8.5, -7.5)),
+        ((-8.5, 7.5), (8.5, 8.5)),
+    }
+    assert {(tuple(a), tuple(b)) for a, b in zip(lo.tolist(), hi.tolist(), strict=True)} == expected
 
 
 def test_reset_start_and_dirt_are_free_points():
