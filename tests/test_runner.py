@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 import shutil
 import warnings
 from pathlib import Path
@@ -73,7 +74,8 @@ def test_existing_folder_is_never_overwritten_without_a_flag(full_run):
     before = (full_run / "metrics.csv").read_text()
     with pytest.raises(ConfigError, match="already exists"):
         train_run(CONFIG, full_run, seeds=2, progress=False)
-    with pytest.raises(ConfigError, match="different config"):
+    changed = re.escape("different config: network.padding (the run: 'VALID', now: 'SAME')")
+    with pytest.raises(ConfigError, match=changed):
         other = CONFIG.replace(network=NetworkConfig(padding="SAME", hidden=16))
         train_run(other, full_run, seeds=2, resume=True, progress=False)
     assert (full_run / "metrics.csv").read_text() == before

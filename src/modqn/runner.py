@@ -79,8 +79,12 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
             old = ckpt.read_config(out)
             same_length = dataclasses.replace(old.train, total_steps=config.train.total_steps)
             if old.replace(train=same_length) != config:
+                changed = ", ".join(
+                    f"{name} (the run: {a!r}, now: {b!r})"
+                    for name, a, b in _differences(old.replace(train=same_length), config)
+                )
                 raise ConfigError(
-                    f"--resume {out}: the run was made with a different config; "
+                    f"--resume {out}: the run was made with a different config: {changed}; "
                     "resume with the same settings (only train.total_steps may grow)"
                 )
             if len(info["seeds"]) != seeds or info["seed"] != seed:
@@ -103,6 +107,24 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
     elif resume:
         raise ConfigError(f"--resume {out}: no run there to resume")
     return False
+
+
+def _differences(a: Config, b: Config) -> list[tuple[str, object, object]]:
+    """(dotted field name, value in a, value in b) for every field where two configs differ."""
+    flat_a, flat_b = _flatten(a.to_dict()), _flatten(b.to_dict())
+    return [
+        (k, flat_a.get(k), flat_b.get(k)) for k in flat_a | flat_b if flat_a.get(k) != flat_b.get(k)
+    ]
+
+
+def _flatten(data: dict, prefix: str = "") -> dict:
+    flat = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            flat |= _flatten(value, f"{prefix}{key}.")
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
 
 
 def episode_rows(metrics: StepMetrics, t0: int, num_envs: int, seeds: list[int], counts: list[int]):
