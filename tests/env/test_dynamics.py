@@ -209,6 +209,16 @@ def test_charging_settles_at_0_99_and_rewards_the_charge():
     np.testing.assert_allclose(facts.reward[-1, 2], 0.001, atol=1e-5)
 
 
+def test_low_energy_penalty_takes_precedence_over_the_charge():
+    # E = 0.001 on a charger: E' = 0.001 + 0.0999 - 0.001 = 0.0999 <= 0.1, so rg = -1, not the
+    # 0.0999 charged; the next step ends above 0.1 and rewards its charge again.
+    state = _open([WALL_X - REST_DISTANCE, 0.0], chargers=[[6, 0, 1, 1]], energy=0.001)
+    state, facts = _run(state, [1, 1])
+    assert float(facts[0].reward[2]) == -1.0 and not bool(facts[0].terminated)
+    np.testing.assert_allclose(facts[1].reward[2], (1 - 0.0999) * 0.1, atol=1e-6)
+    np.testing.assert_allclose(state.energy, 0.0999 + (1 - 0.0999) * 0.1 - 0.001, atol=1e-6)
+
+
 def test_charger_contact_uses_the_skin_distance():
     # Centre 0.505 from the charger's face: touching (0.505 <= 0.51).
     state = _open([-2.0 + 0.005, 0.0], angle=math.pi / 2, chargers=[[0, 0, 1.5, 1]], energy=0.5)
