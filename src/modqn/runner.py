@@ -77,11 +77,14 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
         if resume:
             info = ckpt.read_run_info(out)
             old = ckpt.read_config(out)
-            same_length = dataclasses.replace(old.train, total_steps=config.train.total_steps)
-            if old.replace(train=same_length) != config:
+            # The run's config with this call's length: everything else must match.
+            same_length = old.replace(
+                train=dataclasses.replace(old.train, total_steps=config.train.total_steps)
+            )
+            if same_length != config:
                 changed = ", ".join(
                     f"{name} (the run: {a!r}, now: {b!r})"
-                    for name, a, b in _differences(old.replace(train=same_length), config)
+                    for name, a, b in _differences(same_length, config)
                 )
                 raise ConfigError(
                     f"--resume {out}: the run was made with a different config: {changed}; "
