@@ -1,6 +1,7 @@
 """Configuration validation: bad values fail at construction with the field named."""
 
 import dataclasses
+import json
 
 import pytest
 
@@ -28,6 +29,13 @@ from modqn.config import (
         ({"total_steps": 15_000, "chunk_steps": 10_000}, "train.total_steps"),
         ({"num_envs": 3}, "train.num_envs"),
         ({"grad_clip": "per_layer"}, "train.grad_clip"),
+        ({"frozen": ("ca", "xx")}, "train.frozen"),
+        ({"frozen": ("fc", "fc")}, "train.frozen"),
+        ({"frozen": ("ca", "fc", "rg")}, "train.frozen"),
+        ({"init_modules": ("fc",)}, "train.init_modules"),
+        ({"init_modules": ("fc=",)}, "train.init_modules"),
+        ({"init_modules": ("xx=runs/a",)}, "train.init_modules"),
+        ({"init_modules": ("fc=runs/a", "fc=runs/b")}, "train.init_modules"),
     ],
 )
 def test_bad_train_values_name_the_field(overrides, field):
@@ -82,3 +90,22 @@ def test_check_priorities():
     for bad, message in [([1, 1], "expected 3"), ([1, -1, 0], "non-negative"), (["a"], "numbers")]:
         with pytest.raises(ConfigError, match=message):
             check_priorities(bad)
+
+
+def test_modules_are_frozen_or_loaded_only_with_separate_trunks():
+    for name, value in (("frozen", ("ca",)), ("init_modules", ("ca=runs/a",))):
+        train = dataclasses.replace(TrainConfig(), **{name: value})
+        with pytest.raises(ConfigError, match=f"train.{name}: .*trunk='separate'"):
+            Config(network=NetworkConfig(trunk="shared"), train=train)
+        assert Config(train=train).train == train
+
+
+def test_module_fields_round_trip_and_default_in_older_configs():
+    train = dataclasses.replace(TrainConfig(), frozen=("ca", "fc"), init_modules=("ca=runs/a",))
+    config = Config(train=train)
+    assert Config.from_dict(json.loads(config.to_json())) == config
+    old = json.loads(Config().to_json())
+    del old["train"]["frozen"], old["train"]["init_modules"]
+    assert (
+        Config.from_dict(old).train.frozen == () and Config.from_dict(old).train.init_modules == ()
+    )

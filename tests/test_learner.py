@@ -148,3 +148,29 @@ def test_optimizer_clips_as_configured(grad_clip):
         expected = jax.tree.map(lambda g: g * 10.0 / np.sqrt(20.0**2 + 5.0**2), grads)
     for name in grads:
         np.testing.assert_allclose(updates[name], -lr * expected[name] / eps, rtol=1e-4)
+
+
+@pytest.mark.parametrize("grad_clip", ["per_tensor", "global"])
+def test_frozen_modules_stay_and_the_others_learn_as_without_freezing(grad_clip):
+    train = dataclasses.replace(CONFIG.train, grad_clip=grad_clip, max_grad_norm=1.0)
+    free = CONFIG.replace(train=train)
+    frozen = CONFIG.replace(train=dataclasses.replace(train, frozen=("ca", "rg")))
+    _, state, update = _setup(free)
+    _, frozen_state, frozen_update = _setup(frozen)
+    assert jax.tree.structure(frozen_state.params) == jax.tree.structure(state.params)
+    batch = _batch(4)
+    a, metrics_a = jax.jit(update)(state, batch)
+    b, metrics_b = jax.jit(frozen_update)(frozen_state, _batch(4))
+    for i in (0, 2):  # ca and rg: exactly as they were
+        jax.tree.map(np.testing.assert_array_equal, b.params[i], state.params[i])
+    # Losses are reported for every module; each objective's loss reads only its own module.
+    np.testing.assert_allclose(metrics_b["loss_q"], metrics_a["loss_q"], rtol=1e-6)
+    if grad_clip == "per_tensor":
+        # The learning module's update does not depend on the frozen ones.
+        for x, y in zip(jax.tree.leaves(b.params[1]), jax.tree.leaves(a.params[1]), strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
+    assert _differs(b.params[1]["network"], state.params[1]["network"])
+    assert _differs(b.params[1]["scaling"], state.params[1]["scaling"])
+    # Frozen modules have no optimiser state: Adam's moments cover the learning module only.
+    moments = sum(x.size for x in jax.tree.leaves(b.opt_state))
+    assert moments < sum(x.size for x in jax.tree.leaves(a.opt_state)) / 2

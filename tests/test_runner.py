@@ -148,3 +148,72 @@ def test_a_running_training_redraws_its_curve(tmp_path, monkeypatch):
     drawn.clear()
     train_run(_with_steps(200), tmp_path / "short", seeds=2, resume=True, progress=False)
     assert len(drawn) == 1  # a finished run resumed: nothing trained, the curve drawn again
+
+
+def _adding_rg(full_run: Path, total: int = CONFIG.train.total_steps) -> Config:
+    """Start ca and fc from `full_run` and freeze them: only the rg module learns."""
+    train = dataclasses.replace(
+        CONFIG.train,
+        total_steps=total,
+        init_modules=(f"ca={full_run}", f"fc={full_run}"),
+        frozen=("ca", "fc"),
+    )
+    return CONFIG.replace(train=train)
+
+
+def test_a_module_joins_a_trained_agent_without_retraining_the_others(full_run, tmp_path):
+    from modqn.runner import compiled_trainer
+    from modqn.train import seed_keys
+
+    config = _adding_rg(full_run)
+    out = train_run(config, tmp_path / "added", seeds=2, progress=False)
+    source, added = load_run(full_run, "best"), load_run(out, "last")
+    for i in (0, 1):  # loaded from the source's best checkpoint, seed by seed, and kept
+        for a, b in zip(_leaves(added.params[i]), _leaves(source.params[i]), strict=True):
+            np.testing.assert_array_equal(a, b)
+    init, _ = compiled_trainer(config)
+    fresh_rg = init(seed_keys(0, 2)).learner.params[2]
+    assert any(
+        not np.array_equal(a, b)
+        for a, b in zip(_leaves(added.params[2]), _leaves(fresh_rg), strict=True)
+    )
+    # Resuming such a run (its sources are not read again) equals not interrupting it.
+    part = tmp_path / "part"
+    train_run(_adding_rg(full_run, total=200), part, seeds=2, progress=False)
+    train_run(config, part, seeds=2, resume=True, progress=False)
+    for a, b in zip(_leaves(load_run(part, "last").params), _leaves(added.params), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bad_module_sources_fail_before_the_folder_is_touched(full_run, tmp_path):
+    existing = tmp_path / "existing"
+    shutil.copytree(full_run, existing)
+    before = (existing / "metrics.csv").read_text()
+    missing = CONFIG.replace(
+        train=dataclasses.replace(CONFIG.train, init_modules=(f"rg={tmp_path / 'nowhere'}",))
+    )
+    with pytest.raises(ConfigError, match="train.init_modules rg: .*nowhere"):
+        train_run(missing, existing, seeds=2, force=True, progress=False)
+    with pytest.raises(ConfigError, match="train.init_modules ca: .* has 2 seeds, not 3"):
+        train_run(_adding_rg(full_run), existing, seeds=3, force=True, progress=False)
+    other_net = _adding_rg(full_run).replace(network=NetworkConfig(padding="VALID", hidden=8))
+    with pytest.raises(ConfigError, match="train.init_modules: .*shapes differ"):
+        train_run(other_net, existing, seeds=2, force=True, progress=False)
+    assert (existing / "metrics.csv").read_text() == before
+
+
+def test_a_one_seed_run_lends_its_module_to_every_seed(full_run, monkeypatch):
+    import modqn.checkpoint as checkpoint
+
+    two = load_run(full_run, "best")
+    one = dataclasses.replace(
+        two, seeds=(0,), params=jax.tree.map(lambda x: np.asarray(x)[1:], two.params)
+    )
+    monkeypatch.setattr(checkpoint, "load_run", lambda path, which="best": one)
+    modules = checkpoint.load_modules({"fc": "one-seed-run"}, num_seeds=3)
+    assert list(modules) == [1]
+    for lent, own in zip(_leaves(modules[1]), _leaves(one.params[1]), strict=True):
+        assert lent.shape == (3, *own.shape[1:])
+        np.testing.assert_array_equal(lent, np.repeat(own, 3, axis=0))
+    with pytest.raises(ConfigError, match="--swap: unknown objective 'xx'"):
+        checkpoint.load_modules({"xx": "one-seed-run"}, num_seeds=3)

@@ -25,7 +25,7 @@ from typing import Any, Literal
 import jax
 import orbax.checkpoint as ocp
 
-from modqn.config import Config, ConfigError
+from modqn.config import Config, ConfigError, check_objectives
 
 RUN_FORMAT = "modqn-run"
 RUN_VERSION = 1
@@ -225,3 +225,39 @@ def load_run(run_dir: Path | str, which: Literal["best", "last"] = "best") -> Ru
     finally:
         store.close()
     return Run(path=run_dir, config=config, seeds=seeds, params=params, which=which)
+
+
+def load_modules(
+    sources: dict[str, Path | str],
+    num_seeds: int,
+    which: Literal["best", "last"] = "best",
+    flag: str = "--swap",
+) -> dict[int, Any]:
+    """{objective: run folder} -> {objective index: that run's module params [num_seeds, ...]}.
+
+    Seed i gets the module of the other run's seed i; a run of one seed lends its module to
+    every seed. `flag` names the option in error messages.
+    """
+    import jax.numpy as jnp
+
+    from modqn.env.constants import OBJECTIVE_SHORT
+
+    check_objectives(sources, flag)
+    modules = {}
+    for objective, run_dir in sources.items():
+        try:
+            other = load_run(Path(run_dir), which=which)
+        except RunError as error:
+            raise ConfigError(f"{flag} {objective}: {error}") from error
+        if not isinstance(other.params, tuple):
+            raise ConfigError(f"{flag} {objective}: {run_dir} uses a shared trunk (no modules)")
+        module = other.params[OBJECTIVE_SHORT.index(objective)]
+        if len(other.seeds) == 1 and num_seeds > 1:
+            module = jax.tree.map(lambda x: jnp.repeat(x, num_seeds, axis=0), module)
+        elif len(other.seeds) != num_seeds:
+            raise ConfigError(
+                f"{flag} {objective}: {run_dir} has {len(other.seeds)} seeds, not {num_seeds} "
+                "(or 1, lent to every seed)"
+            )
+        modules[OBJECTIVE_SHORT.index(objective)] = module
+    return modules

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from modqn.config import Config, ConfigError, check_priorities
+from modqn.config import Config, ConfigError, check_priorities, parse_module_sources
 
 COMMANDS = {
     "train": "train MODQN-DV or MODQN and write a run folder",
@@ -38,13 +38,7 @@ def parse_priorities(text: str | None) -> tuple[float, ...] | None:
 
 def parse_swaps(items: tuple[str, ...]) -> dict[str, Path]:
     """('fc=runs/other', ...) -> {'fc': Path('runs/other')}."""
-    swaps = {}
-    for item in items:
-        objective, sep, path = item.partition("=")
-        if not sep or not path:
-            raise ConfigError(f"--swap: expected OBJECTIVE=RUN_DIR, got {item!r}")
-        swaps[objective.strip()] = Path(path)
-    return swaps
+    return {k: Path(v) for k, v in parse_module_sources(items, "--swap").items()}
 
 
 @dataclass

@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from modqn.env.constants import NUM_OBJECTIVES
+from modqn.env.constants import NUM_OBJECTIVES, OBJECTIVE_SHORT
 
 # The paper's ten evaluation priority sets (p_ca, p_fc, p_rg); the first is the baseline.
 PAPER_PRIORITY_SETS: tuple[tuple[float, float, float], ...] = (
@@ -48,6 +48,31 @@ def check_priorities(priorities, field_name: str = "priorities") -> tuple[float,
     _require(all(math.isfinite(p) for p in values), field_name, f"must be finite, got {values}")
     _require(all(p >= 0 for p in values), field_name, f"must be non-negative, got {values}")
     return values
+
+
+def check_objectives(names, field_name: str) -> tuple[str, ...]:
+    """Validate objective names (ca, fc, rg), each at most once."""
+    names = tuple(names)
+    for name in names:
+        _require(
+            name in OBJECTIVE_SHORT,
+            field_name,
+            f"unknown objective {name!r}, use {', '.join(OBJECTIVE_SHORT)}",
+        )
+    _require(len(set(names)) == len(names), field_name, f"an objective is repeated: {names}")
+    return names
+
+
+def parse_module_sources(items, field_name: str) -> dict[str, str]:
+    """('fc=runs/other', ...) -> {'fc': 'runs/other'}: one run folder per objective module."""
+    sources = {}
+    for item in items:
+        objective, sep, path = str(item).partition("=")
+        objective, path = objective.strip(), path.strip()
+        _require(bool(sep and path), field_name, f"expected OBJECTIVE=RUN_DIR, got {item!r}")
+        check_objectives([*sources, objective], field_name)
+        sources[objective] = path
+    return sources
 
 
 @dataclass(frozen=True)
@@ -157,6 +182,10 @@ class TrainConfig:
     """Priorities p_i used while training (the paper: all 1)."""
     mu_scale: float = 0.01
     """Scale of the tie-breaking random vector mu in q_sigma."""
+    init_modules: tuple[str, ...] = ()
+    """OBJECTIVE=RUN_DIR: start that objective's module from another run's best checkpoint."""
+    frozen: tuple[str, ...] = ()
+    """Objectives (ca, fc, rg) whose modules do not learn: they act as initialised or loaded."""
     chunk_steps: int = 10_000
     """Environment steps per jitted chunk (progress, metrics and checkpoints in between)."""
     keep_checkpoints: int = 3
@@ -219,6 +248,14 @@ class TrainConfig:
         object.__setattr__(
             self, "priorities", check_priorities(self.priorities, "train.priorities")
         )
+        object.__setattr__(self, "frozen", check_objectives(self.frozen, "train.frozen"))
+        object.__setattr__(self, "init_modules", tuple(self.init_modules))
+        parse_module_sources(self.init_modules, "train.init_modules")
+        _require(
+            len(self.frozen) < NUM_OBJECTIVES,
+            "train.frozen",
+            f"every module is frozen ({self.frozen}): nothing would learn",
+        )
 
 
 @dataclass(frozen=True)
@@ -247,6 +284,14 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     preset: str = "custom"
     """Preset every setting starts from (paper, quick, smoke), before the other flags."""
+
+    def __post_init__(self) -> None:
+        for name in ("frozen", "init_modules"):
+            _require(
+                not getattr(self.train, name) or self.network.trunk == "separate",
+                f"train.{name}",
+                "modules are independent networks only with network.trunk='separate'",
+            )
 
     @staticmethod
     def paper() -> Config:
@@ -313,6 +358,8 @@ class Config:
             # Configs written before train.grad_clip existed clipped by the global norm.
             train.setdefault("grad_clip", "global")
             train["priorities"] = tuple(train["priorities"])
+            for name in ("init_modules", "frozen"):  # lists in JSON; absent in older configs
+                train[name] = tuple(train.get(name, ()))
             return Config(
                 env=EnvConfig(**data["env"]),
                 network=NetworkConfig(**data["network"]),

@@ -10,6 +10,7 @@ import optax
 from flax import struct
 
 from modqn.config import Config
+from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.losses import modqn_loss
 from modqn.networks import Network, Params
 from modqn.replay import Transition
@@ -40,16 +41,34 @@ def clip_by_tensor_norm(max_norm: float) -> optax.GradientTransformation:
     return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
 
 
+def frozen_modules(config: Config) -> frozenset[int]:
+    """Indices of the objective modules that `train.frozen` keeps fixed."""
+    return frozenset(OBJECTIVE_SHORT.index(name) for name in config.train.frozen)
+
+
 def make_optimizer(config: Config) -> optax.GradientTransformation:
     """Adam (learning_rate, adam_eps) after clipping the gradients (max_grad_norm, per tensor
-    or global as grad_clip says; 0 disables)."""
+    or global as grad_clip says; 0 disables). The modules of `train.frozen` get no update and
+    no optimiser state (the global clip then measures the learning modules only)."""
     train = config.train
     adam = optax.adam(train.learning_rate, eps=train.adam_eps)
     if train.max_grad_norm <= 0:
-        return adam
-    if train.grad_clip == "global":
-        return optax.chain(optax.clip_by_global_norm(train.max_grad_norm), adam)
-    return optax.chain(clip_by_tensor_norm(train.max_grad_norm), adam)
+        learn = adam
+    elif train.grad_clip == "global":
+        learn = optax.chain(optax.clip_by_global_norm(train.max_grad_norm), adam)
+    else:
+        learn = optax.chain(clip_by_tensor_norm(train.max_grad_norm), adam)
+    frozen = frozen_modules(config)
+    if not frozen:
+        return learn
+
+    def labels(params: Params):
+        return tuple(
+            jax.tree.map(lambda _, i=i: "frozen" if i in frozen else "learn", module)
+            for i, module in enumerate(params)
+        )
+
+    return optax.multi_transform({"learn": learn, "frozen": optax.set_to_zero()}, labels)
 
 
 def init_learner(config: Config, network: Network, key: jax.Array) -> LearnerState:
@@ -68,8 +87,22 @@ def make_update(
 
     `decision_values` (MODQN-DV vs MODQN) does not change the losses: MODQN's decision-value
     heads and scaling parameters still learn; only acting differs (every d_i = 1 there).
+
+    Frozen modules (`train.frozen`) stay as they are: their losses are still reported, but no
+    gradient flows into them (so their backward pass is not computed) and they get no update.
+    This is how a new objective joins a trained agent without retraining the others (the
+    paper's conclusions, benefit 3): load the trained modules, freeze them, train the new one.
     """
     optimizer = make_optimizer(config)
+    frozen = frozen_modules(config)
+
+    def without_frozen_gradients(params: Params) -> Params:
+        if not frozen:
+            return params
+        return tuple(
+            jax.lax.stop_gradient(module) if i in frozen else module
+            for i, module in enumerate(params)
+        )
 
     def update(state: LearnerState, batch: Transition) -> tuple[LearnerState, dict]:
         # s' through the online network (for a*) and the target network: no gradients.
@@ -78,7 +111,7 @@ def make_update(
         )
 
         def loss_fn(params: Params):
-            online_tm1 = network.apply(params, batch.obs_tm1)
+            online_tm1 = network.apply(without_frozen_gradients(params), batch.obs_tm1)
             return modqn_loss(
                 online_tm1,
                 online_t,

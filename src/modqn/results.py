@@ -90,21 +90,10 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
     """`run` with some objective modules taken from other runs: {"fc": other_run_dir, ...}."""
     import dataclasses
 
-    from modqn.checkpoint import load_run
-    from modqn.env.constants import OBJECTIVE_SHORT
+    from modqn.checkpoint import load_modules
     from modqn.evaluation import swap_modules
 
-    replacements = {}
-    for objective, other_dir in swaps.items():
-        if objective not in OBJECTIVE_SHORT:
-            raise ConfigError(
-                f"--swap: unknown objective {objective!r}, use one of {OBJECTIVE_SHORT}"
-            )
-        other = load_run(Path(other_dir), which=which)
-        index = OBJECTIVE_SHORT.index(objective)
-        replacements[index] = other.params[index] if isinstance(other.params, tuple) else None
-        if replacements[index] is None:
-            raise ConfigError(f"--swap {objective}: {other_dir} uses a shared trunk (no modules)")
+    replacements = load_modules(swaps, len(run.seeds), which)
     return dataclasses.replace(run, params=swap_modules(run.params, replacements))
 
 

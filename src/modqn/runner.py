@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from modqn import checkpoint as ckpt
-from modqn.config import Config, ConfigError, EvalConfig
+from modqn.config import Config, ConfigError, EvalConfig, parse_module_sources
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.train import StepMetrics, make_train, seed_keys
 from modqn.tree import where_leading
@@ -36,7 +36,8 @@ def compiled_trainer(config: Config):
     The variant and the priorities are array inputs, so configs that differ only in them
     (MODQN-DV and MODQN, say) share one compilation; so do configs that differ only in what
     the host alone uses (the run's length, checkpoints kept, the model-selection window and
-    the evaluation settings), e.g. a run and its resumption to more steps.
+    the evaluation settings, where the initial modules came from), e.g. a run and its
+    resumption to more steps.
     """
     shared_train = dataclasses.replace(
         config.train,
@@ -45,6 +46,7 @@ def compiled_trainer(config: Config):
         total_steps=config.train.chunk_steps,
         keep_checkpoints=1,
         best_window=1,
+        init_modules=(),
     )
     init, run_chunk = _compiled(
         config.replace(train=shared_train, eval=EvalConfig(), preset="custom")
@@ -130,6 +132,20 @@ def _flatten(data: dict, prefix: str = "") -> dict:
     return flat
 
 
+def initial_modules(config: Config, seeds: int) -> dict:
+    """The modules `train.init_modules` names ({objective index: params [seeds, ...]}), from
+    their runs' best checkpoints, checked against this run's shapes."""
+    from modqn.evaluation import swap_modules
+
+    sources = parse_module_sources(config.train.init_modules, "train.init_modules")
+    modules = ckpt.load_modules(sources, seeds, flag="train.init_modules")
+    try:
+        swap_modules(ckpt.abstract_params(config, seeds), modules)
+    except ConfigError as error:
+        raise ConfigError(f"train.init_modules: {error}") from error
+    return modules
+
+
 def episode_rows(metrics: StepMetrics, t0: int, num_envs: int, seeds: list[int], counts: list[int]):
     """CSV rows of the episodes finished in one chunk ([S, T, N] metrics from the device)."""
     done = np.asarray(metrics.done)
@@ -193,8 +209,14 @@ def train_run(
     force: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Train `seeds` seeds of `config` in one vmapped program, writing the run folder `out`."""
+    """Train `seeds` seeds of `config` in one vmapped program, writing the run folder `out`.
+
+    A fresh run starts the modules of `train.init_modules` (online and target networks) from
+    the runs named there; a resumed run continues from its own checkpoint.
+    """
     out = Path(out)
+    # Loaded before the folder is touched: a bad source never costs an existing run.
+    modules = initial_modules(config, seeds) if config.train.init_modules and not resume else {}
     resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
     out.mkdir(parents=True, exist_ok=True)
     seed_ids = list(range(seed, seed + seeds))
@@ -214,6 +236,12 @@ def train_run(
     # checkpoints are: fresh and resumed runs then call the same compiled program (committed
     # and uncommitted inputs compile separately).
     state = init(seed_keys(seed, seeds))
+    if modules:
+        from modqn.evaluation import swap_modules
+
+        params = swap_modules(state.learner.params, modules)
+        learner = state.learner.replace(params=params, target_params=jax.tree.map(jnp.copy, params))
+        state = state.replace(learner=learner)
     state = jax.device_put(state, next(iter(jax.tree.leaves(state)[0].devices())))
     best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
     best_score = [-np.inf] * seeds
