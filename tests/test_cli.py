@@ -65,3 +65,17 @@ def test_resume_continues_with_the_runs_own_settings(tmp_path, capsys):
     assert main(["train", "--resume", str(out), "--train.total-steps", "400", "--no-progress"]) == 0
     info = json.loads((out / "run.json").read_text())
     assert info["steps_done"] == 400 and info["status"] == "complete" and info["seeds"] == [0, 1]
+
+
+def test_module_flags_reach_the_config_and_a_missing_source_is_named(tmp_path, capsys):
+    out, nowhere = tmp_path / "added", tmp_path / "nowhere"
+    argv = ["train", "--preset", "smoke", "--out", str(out), "--no-progress"]
+    modules = ["--train.init-modules", f"ca={nowhere}", "--train.frozen", "ca", "fc"]
+    assert main([*argv, *modules]) == 2
+    err = capsys.readouterr().err
+    assert "train.init_modules ca:" in err and str(nowhere) in err
+    assert not out.exists()
+    with pytest.raises(SystemExit) as exit_info:  # refused while parsing, as any bad field
+        main([*argv, "--train.frozen", "ca", "xx"])
+    assert exit_info.value.code != 0
+    assert "train.frozen: unknown objective 'xx'" in capsys.readouterr().err
