@@ -16,6 +16,7 @@ reported by path and the previous one is used instead.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import warnings
 from dataclasses import dataclass
@@ -93,13 +94,22 @@ def read_config(path: Path) -> Config:
 
 def _manager(directory: Path, keep: int, read_only: bool = False) -> ocp.CheckpointManager:
     options = ocp.CheckpointManagerOptions(
-        max_to_keep=keep,
+        max_to_keep=None if read_only else keep,  # (others would be reset, with a warning)
+        save_interval_steps=0 if read_only else 1,
         create=not read_only,
         enable_async_checkpointing=False,
         cleanup_tmp_directories=not read_only,
         read_only=read_only,
     )
-    return ocp.CheckpointManager(directory.absolute(), options=options)
+    if not read_only:
+        return ocp.CheckpointManager(directory.absolute(), options=options)
+    absl_logger = logging.getLogger("absl")  # Orbax warns about every read-only manager
+    level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
+    try:
+        return ocp.CheckpointManager(directory.absolute(), options=options)
+    finally:
+        absl_logger.setLevel(level)
 
 
 def _abstract(tree):
