@@ -32,6 +32,8 @@ from modqn.config import (
         ({"frozen": ("ca", "xx")}, "train.frozen"),
         ({"frozen": ("fc", "fc")}, "train.frozen"),
         ({"frozen": ("ca", "fc", "rg")}, "train.frozen"),
+        ({"frozen": "ca"}, "train.frozen"),
+        ({"init_modules": "ca=runs/a"}, "train.init_modules"),
         ({"init_modules": ("fc",)}, "train.init_modules"),
         ({"init_modules": ("fc=",)}, "train.init_modules"),
         ({"init_modules": ("xx=runs/a",)}, "train.init_modules"),
@@ -101,6 +103,7 @@ def test_modules_are_frozen_or_loaded_only_with_separate_trunks():
 
 
 def test_module_fields_round_trip_and_default_in_older_configs():
+    assert TrainConfig(frozen=("rg", "ca")).frozen == ("ca", "rg")  # one program, either order
     train = dataclasses.replace(TrainConfig(), frozen=("ca", "fc"), init_modules=("ca=runs/a",))
     config = Config(train=train)
     assert Config.from_dict(json.loads(config.to_json())) == config

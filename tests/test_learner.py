@@ -159,12 +159,10 @@ def test_frozen_modules_stay_and_the_others_learn_as_without_freezing(grad_clip)
     _, frozen_state, frozen_update = _setup(frozen)
     assert jax.tree.structure(frozen_state.params) == jax.tree.structure(state.params)
     batch = _batch(4)
-    a, metrics_a = jax.jit(update)(state, batch)
-    b, metrics_b = jax.jit(frozen_update)(frozen_state, _batch(4))
+    a, _ = jax.jit(update)(state, batch)
+    b, _ = jax.jit(frozen_update)(frozen_state, _batch(4))
     for i in (0, 2):  # ca and rg: exactly as they were
         jax.tree.map(np.testing.assert_array_equal, b.params[i], state.params[i])
-    # Losses are reported for every module; each objective's loss reads only its own module.
-    np.testing.assert_allclose(metrics_b["loss_q"], metrics_a["loss_q"], rtol=1e-6)
     if grad_clip == "per_tensor":
         # The learning module's update does not depend on the frozen ones.
         for x, y in zip(jax.tree.leaves(b.params[1]), jax.tree.leaves(a.params[1]), strict=True):

@@ -161,8 +161,11 @@ def _adding_rg(full_run: Path, total: int = CONFIG.train.total_steps) -> Config:
     return CONFIG.replace(train=train)
 
 
-def test_a_module_joins_a_trained_agent_without_retraining_the_others(full_run, tmp_path):
-    from modqn.runner import compiled_trainer
+def test_a_module_joins_a_trained_agent_without_retraining_the_others(
+    full_run, tmp_path, monkeypatch
+):
+    import modqn.checkpoint as checkpoint
+    from modqn.runner import compiled_trainer, initial_modules, with_modules
     from modqn.train import seed_keys
 
     config = _adding_rg(full_run)
@@ -172,17 +175,37 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(full_run, 
         for a, b in zip(_leaves(added.params[i]), _leaves(source.params[i]), strict=True):
             np.testing.assert_array_equal(a, b)
     init, _ = compiled_trainer(config)
-    fresh_rg = init(seed_keys(0, 2)).learner.params[2]
+    fresh = init(seed_keys(0, 2))
     assert any(
         not np.array_equal(a, b)
-        for a, b in zip(_leaves(added.params[2]), _leaves(fresh_rg), strict=True)
+        for a, b in zip(_leaves(added.params[2]), _leaves(fresh.learner.params[2]), strict=True)
     )
-    # Resuming such a run (its sources are not read again) equals not interrupting it.
+    # Online and target networks both start from the loaded modules; rg stays the fresh one.
+    start = with_modules(fresh, initial_modules(config, 2))
+    for i in (0, 1):
+        for tree in (start.learner.params[i], start.learner.target_params[i]):
+            for a, b in zip(_leaves(tree), _leaves(source.params[i]), strict=True):
+                np.testing.assert_array_equal(a, b)
+    for a, b in zip(
+        _leaves(start.learner.target_params[2]), _leaves(fresh.learner.params[2]), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)
+
+    # Resumed from a checkpoint, the sources are not read again; the result is as uninterrupted.
     part = tmp_path / "part"
     train_run(_adding_rg(full_run, total=200), part, seeds=2, progress=False)
-    train_run(config, part, seeds=2, resume=True, progress=False)
-    for a, b in zip(_leaves(load_run(part, "last").params), _leaves(added.params), strict=True):
-        np.testing.assert_array_equal(a, b)
+    stopped_early = tmp_path / "stopped-early"  # stopped before its first checkpoint
+    shutil.copytree(part, stopped_early)
+    shutil.rmtree(stopped_early / "checkpoints")
+    shutil.rmtree(stopped_early / "best")
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "load_modules", lambda *a, **k: pytest.fail("sources read"))
+        train_run(config, part, seeds=2, resume=True, progress=False)
+    # Without a checkpoint to resume from, the modules are loaded then.
+    train_run(config, stopped_early, seeds=2, resume=True, progress=False)
+    for run in (part, stopped_early):
+        for a, b in zip(_leaves(load_run(run, "last").params), _leaves(added.params), strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_bad_module_sources_fail_before_the_folder_is_touched(full_run, tmp_path):
@@ -199,6 +222,10 @@ def test_bad_module_sources_fail_before_the_folder_is_touched(full_run, tmp_path
     other_net = _adding_rg(full_run).replace(network=NetworkConfig(padding="VALID", hidden=8))
     with pytest.raises(ConfigError, match="train.init_modules: .*shapes differ"):
         train_run(other_net, existing, seeds=2, force=True, progress=False)
+    with pytest.raises(ConfigError, match="train.init_modules ca: .*--force would replace"):
+        train_run(_adding_rg(existing), existing, seeds=2, force=True, progress=False)
+    with pytest.raises(ConfigError, match="seeds: must be positive"):  # before any source
+        train_run(missing, existing, seeds=0, force=True, progress=False)
     assert (existing / "metrics.csv").read_text() == before
 
 

@@ -253,12 +253,15 @@ def load_modules(
     from modqn.env.constants import OBJECTIVE_SHORT
 
     check_objectives(sources, flag)
-    modules = {}
+    modules, loaded = {}, {}
     for objective, run_dir in sources.items():
+        folder = Path(run_dir).resolve()
         try:
-            other = load_run(Path(run_dir), which=which)
+            if folder not in loaded:  # ca=R fc=R restores R once
+                loaded[folder] = load_run(Path(run_dir), which=which)
         except RunError as error:
             raise ConfigError(f"{flag} {objective}: {error}") from error
+        other = loaded[folder]
         if not isinstance(other.params, tuple):
             raise ConfigError(f"{flag} {objective}: {run_dir} uses a shared trunk (no modules)")
         module = other.params[OBJECTIVE_SHORT.index(objective)]

@@ -50,8 +50,13 @@ def check_priorities(priorities, field_name: str = "priorities") -> tuple[float,
     return values
 
 
+def _not_a_string(items, field_name: str, what: str) -> None:
+    _require(not isinstance(items, str), field_name, f"expected a list of {what}, got {items!r}")
+
+
 def check_objectives(names, field_name: str) -> tuple[str, ...]:
-    """Validate objective names (ca, fc, rg), each at most once."""
+    """Validate objective names (ca, fc, rg), each at most once; returned in objective order."""
+    _not_a_string(names, field_name, "objectives")
     names = tuple(names)
     for name in names:
         _require(
@@ -60,11 +65,12 @@ def check_objectives(names, field_name: str) -> tuple[str, ...]:
             f"unknown objective {name!r}, use {', '.join(OBJECTIVE_SHORT)}",
         )
     _require(len(set(names)) == len(names), field_name, f"an objective is repeated: {names}")
-    return names
+    return tuple(sorted(names, key=OBJECTIVE_SHORT.index))
 
 
 def parse_module_sources(items, field_name: str) -> dict[str, str]:
     """('fc=runs/other', ...) -> {'fc': 'runs/other'}: one run folder per objective module."""
+    _not_a_string(items, field_name, "OBJECTIVE=RUN_DIR items")
     sources = {}
     for item in items:
         objective, sep, path = str(item).partition("=")
@@ -249,8 +255,8 @@ class TrainConfig:
             self, "priorities", check_priorities(self.priorities, "train.priorities")
         )
         object.__setattr__(self, "frozen", check_objectives(self.frozen, "train.frozen"))
-        object.__setattr__(self, "init_modules", tuple(self.init_modules))
         parse_module_sources(self.init_modules, "train.init_modules")
+        object.__setattr__(self, "init_modules", tuple(self.init_modules))
         _require(
             len(self.frozen) < NUM_OBJECTIVES,
             "train.frozen",

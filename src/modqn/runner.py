@@ -64,6 +64,14 @@ def _compiled(config: Config):
     return init, run_chunk
 
 
+def check_run_args(seeds: int, resume: bool, force: bool) -> None:
+    """The checks of a training call that need no files."""
+    if seeds <= 0:
+        raise ConfigError(f"seeds: must be positive, got {seeds}")
+    if resume and force:
+        raise ConfigError("--resume and --force: choose one")
+
+
 def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bool, force: bool):
     """Check the run folder before any work; returns whether an existing run is resumed.
 
@@ -71,10 +79,7 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
     config matches in everything but the total number of steps.
     """
     out = Path(out)
-    if seeds <= 0:
-        raise ConfigError(f"seeds: must be positive, got {seeds}")
-    if resume and force:
-        raise ConfigError("--resume and --force: choose one")
+    check_run_args(seeds, resume, force)
     if out.exists() and any(out.iterdir()):
         if resume:
             info = ckpt.read_run_info(out)
@@ -132,18 +137,36 @@ def _flatten(data: dict, prefix: str = "") -> dict:
     return flat
 
 
-def initial_modules(config: Config, seeds: int) -> dict:
+def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -> dict:
     """The modules `train.init_modules` names ({objective index: params [seeds, ...]}), from
-    their runs' best checkpoints, checked against this run's shapes."""
+    their runs' best checkpoints, checked against this run's shapes. `replacing`: the folder
+    that `--force` will delete, which cannot be a source."""
     from modqn.evaluation import swap_modules
 
     sources = parse_module_sources(config.train.init_modules, "train.init_modules")
+    for objective, source in sources.items():
+        if replacing is not None and Path(source).resolve() == Path(replacing).resolve():
+            raise ConfigError(
+                f"train.init_modules {objective}: {source} is the run folder that --force would "
+                "replace; train into another folder"
+            )
     modules = ckpt.load_modules(sources, seeds, flag="train.init_modules")
     try:
         swap_modules(ckpt.abstract_params(config, seeds), modules)
     except ConfigError as error:
         raise ConfigError(f"train.init_modules: {error}") from error
     return modules
+
+
+def with_modules(state, modules: dict):
+    """A fresh training state whose online and target networks of the given objectives are
+    `modules` ({objective index: params [S, ...]}); the optimiser state does not depend on
+    the parameters' values (Adam's moments start at zero)."""
+    from modqn.evaluation import swap_modules
+
+    params = swap_modules(state.learner.params, modules)
+    learner = state.learner.replace(params=params, target_params=jax.tree.map(jnp.copy, params))
+    return state.replace(learner=learner)
 
 
 def episode_rows(metrics: StepMetrics, t0: int, num_envs: int, seeds: list[int], counts: list[int]):
@@ -212,11 +235,15 @@ def train_run(
     """Train `seeds` seeds of `config` in one vmapped program, writing the run folder `out`.
 
     A fresh run starts the modules of `train.init_modules` (online and target networks) from
-    the runs named there; a resumed run continues from its own checkpoint.
+    the runs named there; a resumed run continues from its own checkpoint (or, stopped before
+    its first one, loads them then).
     """
     out = Path(out)
-    # Loaded before the folder is touched: a bad source never costs an existing run.
-    modules = initial_modules(config, seeds) if config.train.init_modules and not resume else {}
+    check_run_args(seeds, resume, force)
+    modules = {}
+    if config.train.init_modules and not resume:
+        # Loaded before the folder is touched: a bad source never costs an existing run.
+        modules = initial_modules(config, seeds, replacing=out if force else None)
     resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
     out.mkdir(parents=True, exist_ok=True)
     seed_ids = list(range(seed, seed + seeds))
@@ -236,27 +263,23 @@ def train_run(
     # checkpoints are: fresh and resumed runs then call the same compiled program (committed
     # and uncommitted inputs compile separately).
     state = init(seed_keys(seed, seeds))
-    if modules:
-        from modqn.evaluation import swap_modules
-
-        params = swap_modules(state.learner.params, modules)
-        learner = state.learner.replace(params=params, target_params=jax.tree.map(jnp.copy, params))
-        state = state.replace(learner=learner)
-    state = jax.device_put(state, next(iter(jax.tree.leaves(state)[0].devices())))
-    best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
-    best_score = [-np.inf] * seeds
-    counts = [0] * seeds
-    step = 0
+    device = next(iter(jax.tree.leaves(state)[0].devices()))
+    state = jax.device_put(state, device)
     store = ckpt.CheckpointStore(out, keep=tc.keep_checkpoints)
     metrics_path = out / "metrics.csv"
-    rows: list[dict] = []
-    if resuming:
-        restored = store.restore_latest(state, best_params)
-        if restored is not None:
-            step, state, best_params, meta = restored
-            best_score = [float(x) for x in meta["best_score"]]
-            counts = [int(x) for x in meta["episodes"]]
-            rows = _truncate_metrics(metrics_path, step)
+    restored = store.restore_latest(state, state.learner.params) if resuming else None
+    if restored is None:  # a fresh run, or one stopped before its first checkpoint
+        if tc.init_modules:
+            state = jax.device_put(
+                with_modules(state, modules or initial_modules(config, seeds)), device
+            )
+        step, rows, best_score, counts = 0, [], [-np.inf] * seeds, [0] * seeds
+        best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
+    else:
+        step, state, best_params, meta = restored
+        best_score = [float(x) for x in meta["best_score"]]
+        counts = [int(x) for x in meta["episodes"]]
+        rows = _truncate_metrics(metrics_path, step)
     if not rows and step == 0:
         with open(metrics_path, "w", newline="") as f:
             csv.writer(f).writerow(METRIC_COLUMNS)
