@@ -77,7 +77,7 @@ class EvaluateArgs:
     which: Literal["best", "last"] = "best"
     """Evaluate the best (model selection) or the last checkpoint."""
     swap: tuple[str, ...] = ()
-    """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's cleaning module is used."""
+    """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's module (1 seed: for all)."""
     json: bool = False
     """Print one JSON object instead of tables."""
 
