@@ -60,7 +60,7 @@ def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
     return 2.0 * size**3 / (_time_ms(lambda: matmul(a), repeats) / 1e3) / 1e9
 
 
-def _update_call(config: Config) -> Callable[[], object]:
+def update_call(config: Config) -> Callable[[], object]:
     """One jitted gradient update of `config`'s networks on a fixed batch, as a call."""
     network = make_network(config.network)
     state = init_learner(config, network, jax.random.key(0))
@@ -70,7 +70,7 @@ def _update_call(config: Config) -> Callable[[], object]:
 
 
 def _update_ms(config: Config, repeats: int) -> float:
-    return _time_ms(_update_call(config), repeats)
+    return _time_ms(update_call(config), repeats)
 
 
 def _update_in_loop_ms(config: Config, repeats: int, updates: int = 4) -> float:
@@ -151,7 +151,7 @@ def _loop_worker(argv: list[str]) -> None:
 
 def _update_worker(argv: list[str]) -> None:
     """One of `pinned_all_at_once`'s processes: the default update, in ms (median of 20)."""
-    call = _update_call(Config(network=NetworkConfig(padding=argv[0])))
+    call = update_call(Config(network=NetworkConfig(padding=argv[0])))
     jax.block_until_ready(call())  # compiled before "ready"
     _ready_then_time(lambda: _time_ms(call, 20))
 
