@@ -1,4 +1,4 @@
-"""The Cleaner environment in JAX (../specs/cleaner.md): jittable, vmappable, gymnax-style."""
+"""The Cleaner environment in JAX (docs/cleaner.md): jittable, vmappable, gymnax-style."""
 
 from modqn.env.cleaner import Cleaner
 from modqn.env.dynamics import StepFacts, transition

@@ -16,7 +16,7 @@ from modqn.tree import skip_unless, where_leading
 
 
 class Cleaner:
-    """Cleaner (../specs/cleaner.md; paper section "Cleaner") as a pure, jittable JAX env.
+    """Cleaner (docs/cleaner.md; paper section "Cleaner") as a pure, jittable JAX env.
 
     A disc-shaped robot on a 15 x 15 floor with random obstacles and chargers collects dirt
     while keeping its battery up. `reset(key, params) -> (obs, state)` and
@@ -24,7 +24,7 @@ class Cleaner:
     obs uint8 [50, 50, 1], reward float32 [3] as (ca, fc, rg), terminated and truncated bool
     scalars. Both jit and vmap. `step` does not reset; `step_auto_reset` does.
 
-    Choices where the spec leaves one: contacts (collision penalty, charging, dirt pickup)
+    Choices where docs/cleaner.md leaves one: contacts (collision penalty, charging, dirt pickup)
     are evaluated at the pose after the move, not one step late as in the reference; the
     charger count defaults to the reference's 1..2 (EnvParams.max_chargers); the heading is
     wrapped to (-pi, pi].
@@ -36,7 +36,7 @@ class Cleaner:
 
     @property
     def default_params(self) -> EnvParams:
-        """The spec's rules (reference values where the paper text differs)."""
+        """The rules of docs/cleaner.md (reference values where the paper text differs)."""
         return EnvParams()
 
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:

@@ -1,4 +1,4 @@
-"""Static constants of the Cleaner world (../specs/cleaner.md): sizes that fix array shapes."""
+"""Static constants of the Cleaner world (docs/cleaner.md): sizes that fix array shapes."""
 
 # World: a 15 x 15 floor centred on the origin, walls 1 unit thick just outside it.
 FLOOR_HALF = 7.5

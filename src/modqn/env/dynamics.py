@@ -1,4 +1,4 @@
-"""Dynamics of Cleaner (../specs/cleaner.md): motion, collisions, energy, rewards, episode end."""
+"""Dynamics of Cleaner (docs/cleaner.md): motion, collisions, energy, rewards, episode end."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ PICKUP_DISTANCE = AGENT_RADIUS + DIRT_RADIUS
 """A dirt item is collected when its centre is closer than this to the agent's ("Rewards")."""
 ENERGY_TOLERANCE = 1e-4
 """Float32 slack on energy thresholds: 1000 float32 subtractions of 0.001 leave 1e-5 of error,
-so without it E would still read 0.1000093 at step 900; a tenth of a step keeps the spec's
+so without it E would still read 0.1000093 at step 900; a tenth of a step keeps docs/cleaner.md's
 counts exact (rg = -1 from step 900 on, termination at step 1000)."""
 CLIP_PASSES = 2
 """Gauss-Seidel passes over the solids that clip the displacement."""
@@ -208,7 +208,7 @@ def transition(
         state.agent_pos, params.speed * heading, state.solids, state.solid_mask, params.friction
     )
 
-    on_charger = touching(pos, state.chargers, state.charger_mask)
+    on_charger = jnp.any(state.charger_mask & (rect_distance(pos, state.chargers)[0] <= AGENT_RADIUS))
     charged = jnp.where(on_charger, (1.0 - state.energy) * params.charge_rate, 0.0)
     energy = jnp.minimum(state.energy + charged, params.energy_start) - params.energy_step
     terminated = energy <= ENERGY_TOLERANCE

@@ -155,7 +155,7 @@ class CleanerEnv(gym.Env):
     20 dirt items, all placed at random at every reset. It sees the room through a small
     egocentric camera, turns and moves forward at every step, and must at once avoid
     collisions, collect dirt and keep its battery charged. Every rule is in
-    `specs/cleaner.md`; the physics, rewards and observation come from the jittable JAX
+    `docs/cleaner.md`; the physics, rewards and observation come from the jittable JAX
     core (`modqn.env.Cleaner`), which this class steps one environment at a time.
     Contacts are evaluated at the pose after the move (the reference implementation
     evaluated them before it, so its rewards lagged one step).

@@ -1,4 +1,4 @@
-"""Layout generation of Cleaner (../specs/cleaner.md, "World"): obstacles, chargers, free points."""
+"""Layout generation of Cleaner (docs/cleaner.md, "World"): obstacles, chargers, free points."""
 
 from __future__ import annotations
 

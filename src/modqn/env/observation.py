@@ -1,4 +1,4 @@
-"""The agent's egocentric camera (../specs/cleaner.md, "Observation"): rectangles rasterised
+"""The agent's egocentric camera (docs/cleaner.md, "Observation"): rectangles rasterised
 by rows, dirt by patches, the agent's own body fixed in its view."""
 
 from __future__ import annotations

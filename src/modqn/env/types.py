@@ -9,7 +9,7 @@ from flax import struct
 
 @struct.dataclass
 class EnvParams:
-    """Rules of Cleaner; defaults follow the spec (the reference where the paper differs)."""
+    """Rules of Cleaner; defaults follow docs/cleaner.md (the reference where the paper differs)."""
 
     max_steps: int = 2000
     """Episode truncation length."""
