@@ -208,7 +208,7 @@ def transition(
         state.agent_pos, params.speed * heading, state.solids, state.solid_mask, params.friction
     )
 
-    on_charger = jnp.any(state.charger_mask & (rect_distance(pos, state.chargers)[0] <= AGENT_RADIUS))
+    on_charger = touching(pos, state.chargers, state.charger_mask)
     charged = jnp.where(on_charger, (1.0 - state.energy) * params.charge_rate, 0.0)
     energy = jnp.minimum(state.energy + charged, params.energy_start) - params.energy_step
     terminated = energy <= ENERGY_TOLERANCE
