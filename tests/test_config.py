@@ -51,6 +51,8 @@ def test_bad_train_values_name_the_field(overrides, field):
         ({"layout": "grouped"}, "network.layout"),
         ({"conv": "winograd"}, "network.conv"),
         ({"trunk": "tied"}, "network.trunk"),
+        ({"border": -1}, "network.border"),
+        ({"border": 1.5}, "network.border"),
     ],
 )
 def test_bad_network_values_name_the_field(overrides, field):
@@ -66,7 +68,8 @@ def test_presets_are_valid_and_differ():
     assert paper.train.target_update_period == 1_000
     assert paper.train.epsilon_decay_steps == 100_000
     assert paper.train.batch_size == 32
-    assert paper.network.padding == "SAME"
+    assert paper.network.padding == "SAME" and paper.network.border == 0
+    assert quick.network.padding == "VALID" and quick.network.border == 1  # sees its energy
     assert quick.train.total_steps < paper.train.total_steps
     assert smoke.train.total_steps < quick.train.total_steps
     with pytest.raises(ConfigError, match="preset"):
@@ -112,3 +115,9 @@ def test_module_fields_round_trip_and_default_in_older_configs():
     assert (
         Config.from_dict(old).train.frozen == () and Config.from_dict(old).train.init_modules == ()
     )
+
+
+def test_a_config_written_before_border_reads_as_no_border():
+    data = Config.quick().to_dict()
+    assert data["network"].pop("border") == 1
+    assert Config.from_dict(data).network.border == 0

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from modqn.config import NetworkConfig
-from modqn.networks import count_flops, feature_map_sizes, make_network, num_features
+from modqn.networks import (
+    ObjectiveNetwork,
+    count_flops,
+    feature_map_sizes,
+    make_network,
+    num_features,
+)
 
 
 def _obs(batch, seed=0):
@@ -16,8 +22,12 @@ def _obs(batch, seed=0):
     return jnp.asarray(rng.integers(0, 256, (batch, 50, 50, 1), dtype=np.uint8))
 
 
-def _network(padding="VALID", layout="unrolled", conv="im2col", trunk="separate", hidden=16):
-    config = NetworkConfig(padding=padding, hidden=hidden, trunk=trunk, layout=layout, conv=conv)
+def _network(
+    padding="VALID", layout="unrolled", conv="im2col", trunk="separate", hidden=16, border=0
+):
+    config = NetworkConfig(
+        padding=padding, hidden=hidden, trunk=trunk, layout=layout, conv=conv, border=border
+    )
     return _Jitted(make_network(config))
 
 
@@ -45,9 +55,34 @@ def test_feature_counts():
     assert feature_map_sizes("VALID") == (11, 4, 2)
     assert num_features("SAME") == 3136
     assert num_features("VALID") == 256
-    for padding, expected in (("SAME", 3136), ("VALID", 256)):
-        shapes = jax.eval_shape(_network(padding).network.init, jax.random.key(0))
+    assert feature_map_sizes("VALID", border=1) == (12, 5, 3)
+    assert num_features("VALID", border=1) == 576
+    for padding, border, expected in (("SAME", 0, 3136), ("VALID", 0, 256), ("VALID", 1, 576)):
+        network = _network(padding, border=border).network
+        shapes = jax.eval_shape(network.init, jax.random.key(0))
         assert shapes[0]["network"]["head"]["value_hidden"]["kernel"].shape == (expected, 16)
+
+
+@pytest.mark.parametrize(("padding", "border"), [("VALID", 0), ("VALID", 1), ("SAME", 0)])
+def test_which_pixels_the_networks_see(padding, border):
+    """VALID convolutions alone stop at row and column 43: the nearest 6 rows, where the
+    agent's body shows its energy, and the rightmost 6 columns never reach the output. A
+    border of 1 (and SAME padding) lets every pixel count."""
+    network = _network(padding, border=border)
+    params = network.init(jax.random.key(0))
+    obs = np.asarray(_obs(1))
+
+    def changed_outputs(rows, cols):
+        other = obs.copy()
+        other[:, rows, cols] = 255 - other[:, rows, cols]
+        a, b = network.apply(params, jnp.asarray(obs)), network.apply(params, jnp.asarray(other))
+        return not (np.array_equal(a.q, b.q) and np.array_equal(a.decision_value, b.decision_value))
+
+    edge = slice(44, 50)
+    sees_edge = (changed_outputs(edge, slice(None)), changed_outputs(slice(None), edge))
+    assert sees_edge == ((False, False) if (padding, border) == ("VALID", 0) else (True, True))
+    last_seen = slice(43, 44)
+    assert changed_outputs(last_seen, slice(None)) and changed_outputs(slice(None), last_seen)
 
 
 def test_param_format():
@@ -185,7 +220,13 @@ def test_input_scaled_to_unit_interval():
     # All-zero input: every conv output is its bias (zeros), so Q is the head's bias-only value.
     white = network.apply(params, jnp.full((1, 50, 50, 1), 255, jnp.uint8))
     assert np.allclose(black.q, 0.0) and np.allclose(black.decision_value, 0.0)
-    assert np.all(np.isfinite(white.q)) and np.abs(white.q).max() < 10.0
+    # 255 is exactly 1.0: each objective's module applied to an all-ones float input.
+    module = ObjectiveNetwork("VALID", network.network.conv, 16, 3)
+    ones = jnp.ones((1, 50, 50, 1), jnp.float32)
+    for i in range(3):
+        q, decision_value = jax.jit(module.apply)({"params": params[i]["network"]}, ones)
+        np.testing.assert_allclose(white.q[i], q, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(white.decision_value[i], decision_value, rtol=1e-5, atol=1e-6)
 
 
 def test_flop_counts():
@@ -195,6 +236,9 @@ def test_flop_counts():
     assert valid == conv + 2 * 2 * 256 * 128 + 2 * 128 * 5
     assert same == pytest.approx(9.12e6, rel=1e-3)
     assert valid == pytest.approx(1.97e6, rel=1e-3)
+    bordered = count_flops(NetworkConfig(padding="VALID", border=1))
+    conv = 2 * (12 * 12 * 64 * 32 + 5 * 5 * 16 * 32 * 64 + 3 * 3 * 9 * 64 * 64)
+    assert bordered == conv + 2 * 2 * 576 * 128 + 2 * 128 * 5
 
 
 @pytest.mark.parametrize("trunk", ["separate", "shared"])

@@ -117,6 +117,10 @@ class NetworkConfig:
 
     padding: Literal["SAME", "VALID"] = "SAME"
     """Convolution padding: SAME as the reference (3,136 features), VALID is 4.6x cheaper."""
+    border: int = 0
+    """Zero pixels added on each side of the 50x50 observation before the convolutions. VALID
+    padding alone never sees its last 6 rows and columns, where the agent's body shows its
+    energy; a border of 1 (52x52 in, maps 12, 5, 3, 576 features) lets it see every pixel."""
     hidden: int = 128
     """Units of the hidden layer of each dueling stream."""
     trunk: Literal["separate", "shared"] = "separate"
@@ -129,6 +133,11 @@ class NetworkConfig:
     def __post_init__(self) -> None:
         _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
         _require(self.hidden > 0, "network.hidden", f"must be positive, got {self.hidden}")
+        _require(
+            isinstance(self.border, int) and not isinstance(self.border, bool) and self.border >= 0,
+            "network.border",
+            f"must be a non-negative integer, got {self.border!r}",
+        )
         _require(self.trunk in ("separate", "shared"), "network.trunk", f"got {self.trunk!r}")
         _require(
             self.layout in ("auto", "unrolled", "stacked", "fused"),
@@ -306,9 +315,10 @@ class Config:
 
     @staticmethod
     def quick() -> Config:
-        """Learns visibly on a 2-core CPU in about 15 minutes per seed (VALID padding)."""
+        """Learns visibly on a 2-core CPU in about 15 minutes per seed (VALID padding, with a
+        border of 1 so that the networks see the whole view, the agent's energy included)."""
         return Config(
-            network=NetworkConfig(padding="VALID"),
+            network=NetworkConfig(padding="VALID", border=1),
             train=TrainConfig(
                 total_steps=100_000,
                 learning_rate=2.5e-4,

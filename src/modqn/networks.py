@@ -211,9 +211,15 @@ class Network:
     def _head(self) -> DuelingHead:
         return DuelingHead(self.config.hidden, self.num_actions)
 
+    def network_input(self, obs: jax.Array) -> jax.Array:
+        """uint8 observations [B, 50, 50, 1] -> float32 in [0, 1], with `border` zeros around."""
+        x = obs.astype(jnp.float32) / 255.0
+        border = self.config.border
+        return jnp.pad(x, ((0, 0), (border, border), (border, border), (0, 0))) if border else x
+
     def init(self, key: jax.Array) -> Params:
         """Fresh parameters; the same key gives the same parameters for every layout and conv."""
-        dummy = jnp.zeros((1, OBS_SIZE, OBS_SIZE, 1), jnp.float32)
+        dummy = self.network_input(jnp.zeros((1, OBS_SIZE, OBS_SIZE, 1), jnp.uint8))
         keys = jax.random.split(key, self.num_objectives + 1)
         if self.config.trunk == "separate":
             module = self._objective_module()
@@ -253,7 +259,7 @@ class Network:
         """
         chex.assert_rank(obs, 4)
         objectives = tuple(range(self.num_objectives)) if objectives is None else tuple(objectives)
-        x = obs.astype(jnp.float32) / 255.0
+        x = self.network_input(obs)
         if self.config.trunk == "separate" and self.layout == "fused":
             selected = [params[i] for params in param_sets for i in objectives]
             q, decision_value = fused_objective_networks(
@@ -324,32 +330,34 @@ def make_network(
     return Network(network_config, num_objectives, num_actions, layout, conv)
 
 
-def feature_map_sizes(padding: str) -> tuple[int, ...]:
-    """Spatial size after each convolution: SAME 13, 7, 7; VALID 11, 4, 2."""
-    size, sizes = OBS_SIZE, []
+def feature_map_sizes(padding: str, border: int = 0) -> tuple[int, ...]:
+    """Spatial size after each convolution: SAME 13, 7, 7; VALID 11, 4, 2 (border 1: 12, 5, 3)."""
+    size, sizes = OBS_SIZE + 2 * border, []
     for _, kernel, stride in CONV_LAYERS:
         size = -(-size // stride) if padding == "SAME" else (size - kernel) // stride + 1
         sizes.append(size)
     return tuple(sizes)
 
 
-def num_features(padding: str) -> int:
-    """Flattened torso output: SAME 3,136, VALID 256."""
-    return feature_map_sizes(padding)[-1] ** 2 * CONV_LAYERS[-1][0]
+def num_features(padding: str, border: int = 0) -> int:
+    """Flattened torso output: SAME 3,136, VALID 256 (border 1: 576)."""
+    return feature_map_sizes(padding, border)[-1] ** 2 * CONV_LAYERS[-1][0]
 
 
 def count_flops(network_config: NetworkConfig, num_actions: int = NUM_ACTIONS) -> float:
     """Forward FLOPs (2 per multiply-add) per observation for one objective's network.
 
-    About 9.1 MFLOP with SAME padding and 2.0 MFLOP with VALID (hidden 128).
+    About 9.1 MFLOP with SAME padding and 2.0 MFLOP with VALID (3.2 with a border of 1;
+    hidden 128).
     """
+    padding, border = network_config.padding, network_config.border
     flops, channels = 0.0, 1
     for (features, kernel, _), size in zip(
-        CONV_LAYERS, feature_map_sizes(network_config.padding), strict=True
+        CONV_LAYERS, feature_map_sizes(padding, border), strict=True
     ):
         flops += 2.0 * size * size * kernel * kernel * channels * features
         channels = features
     hidden = network_config.hidden
-    flops += 2 * 2.0 * num_features(network_config.padding) * hidden  # two hidden layers
+    flops += 2 * 2.0 * num_features(padding, border) * hidden  # two hidden layers
     flops += 2.0 * hidden * (1 + 1 + num_actions)  # V, D and A outputs
     return flops
