@@ -138,6 +138,8 @@ class BenchArgs:
     """Print one JSON object."""
     padding: Literal["SAME", "VALID"] = "VALID"
     """Network padding for `bench train`."""
+    border: int = 0
+    """Zero pixels around the view for `bench train` (the quick preset: VALID with 1)."""
 
 
 def _train(argv: list[str]) -> None:
@@ -243,7 +245,7 @@ def _bench(argv: list[str]) -> None:
     else:
         from modqn.bench.train_bench import run_train_bench
 
-        result = run_train_bench(padding=args.padding, json=args.json)
+        result = run_train_bench(padding=args.padding, border=args.border, json=args.json)
         if not args.json:
             for name, value in result.items():
                 print(f"{name:>32}: {value}")

@@ -144,14 +144,19 @@ def loop_steps_per_s(config: Config, steps: int = 500) -> float:
     return _loop_timer(config, steps)()
 
 
+def _worker_config(argv: list[str]) -> Config:
+    """The config of a pinned worker from its arguments: padding, border."""
+    return Config(network=NetworkConfig(padding=argv[0], border=int(argv[1])))
+
+
 def _loop_worker(argv: list[str]) -> None:
     """One of `pinned_all_at_once`'s processes: one seed's whole loop, in steps per second."""
-    _ready_then_time(_loop_timer(Config(network=NetworkConfig(padding=argv[0]))))
+    _ready_then_time(_loop_timer(_worker_config(argv)))
 
 
 def _update_worker(argv: list[str]) -> None:
     """One of `pinned_all_at_once`'s processes: the default update, in ms (median of 20)."""
-    call = update_call(Config(network=NetworkConfig(padding=argv[0])))
+    call = update_call(_worker_config(argv))
     jax.block_until_ready(call())  # compiled before "ready"
     _ready_then_time(lambda: _time_ms(call, 20))
 
@@ -163,7 +168,7 @@ def _ready_then_time(timed: Callable[[], float]) -> None:
     print(timed(), flush=True)
 
 
-def pinned_all_at_once(worker: str, padding: str) -> list[float] | None:
+def pinned_all_at_once(worker: str, padding: str, border: int = 0) -> list[float] | None:
     """`worker`'s figure (`_loop_worker` or `_update_worker`) in one process per core, each
     pinned to its core as `modqn.parallel` pins its workers, all timed at the same moment once
     every one is set up; None with fewer than 2 cores to pin to."""
@@ -176,7 +181,7 @@ def pinned_all_at_once(worker: str, padding: str) -> list[float] | None:
     cores = os.sched_getaffinity(0)
     pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "text": True}
     procs = [
-        pinned_python(g, "modqn.bench.train_bench", worker, [padding], **pipes)
+        pinned_python(g, "modqn.bench.train_bench", worker, [padding, str(border)], **pipes)
         for g in core_groups(len(cores), cores)
     ]
     try:
@@ -195,6 +200,7 @@ def pinned_all_at_once(worker: str, padding: str) -> list[float] | None:
 
 def run_train_bench(
     padding: str = "VALID",
+    border: int = 0,
     seeds: tuple[int, ...] = (1, 2, 4),
     repeats: int = 20,
     json: bool = False,
@@ -208,7 +214,7 @@ def run_train_bench(
     `pinned_processes_...` the update and the loop in one process per core, all at once
     (`pinned_processes_efficiency`: their updates' GFLOP/s together, over the matmul rate).
     """
-    base = Config(network=NetworkConfig(padding=padding))
+    base = Config(network=NetworkConfig(padding=padding, border=border))
     default = make_network(base.network)
     flops = count_flops(base.network)
     gflop_per_update = 5.0 * flops * BATCH_SIZE * NUM_OBJECTIVES / 1e9
@@ -232,6 +238,7 @@ def run_train_bench(
     peak = max(peak, matmul_gflops(repeats=repeats))
     result = {
         "padding": padding,
+        "border": border,
         "backend": jax.default_backend(),
         "default_layout": default_name,
         "ms_per_update": ms_per_update,
@@ -248,8 +255,8 @@ def run_train_bench(
         "loop_env_steps_per_s": loop_steps_per_s(base),
     }
     # One process per core, all at once (as the reproduction trains its two variants).
-    pinned_ms = pinned_all_at_once("_update_worker", padding)
-    pinned_loops = pinned_all_at_once("_loop_worker", padding)
+    pinned_ms = pinned_all_at_once("_update_worker", padding, border)
+    pinned_loops = pinned_all_at_once("_loop_worker", padding, border)
     result["pinned_processes_ms_per_update"] = pinned_ms
     result["pinned_processes_efficiency"] = (
         None if pinned_ms is None else sum(gflop_per_update / (ms / 1e3) for ms in pinned_ms) / peak
