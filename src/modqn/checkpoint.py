@@ -242,11 +242,14 @@ def load_modules(
     num_seeds: int,
     which: Literal["best", "last"] = "best",
     flag: str = "--swap",
+    view: tuple[str, int] | None = None,
 ) -> dict[int, Any]:
     """{objective: run folder} -> {objective index: that run's module params [num_seeds, ...]}.
 
     Seed i gets the module of the other run's seed i; a run of one seed lends its module to
-    every seed. `flag` names the option in error messages.
+    every seed. `flag` names the option in error messages. `view` (padding, border), when
+    given, must be the other run's: a module reads the view as it was trained to, and two
+    borders can give the same parameter shapes.
     """
     import jax.numpy as jnp
 
@@ -262,6 +265,12 @@ def load_modules(
         except RunError as error:
             raise ConfigError(f"{flag} {objective}: {error}") from error
         other = loaded[folder]
+        other_view = (other.config.network.padding, other.config.network.border)
+        if view is not None and other_view != tuple(view):
+            raise ConfigError(
+                f"{flag} {objective}: {run_dir} sees the view with padding, border {other_view}, "
+                f"not {tuple(view)}"
+            )
         if not isinstance(other.params, tuple):
             raise ConfigError(f"{flag} {objective}: {run_dir} uses a shared trunk (no modules)")
         module = other.params[OBJECTIVE_SHORT.index(objective)]
