@@ -146,15 +146,17 @@ def test_random_baseline_plays_uniform_actions_on_the_shared_layouts():
     assert np.all(result.lengths == STEPS)
     again = random_baseline(CONFIG.network, EPISODES, SEED, STEPS)
     np.testing.assert_array_equal(result.returns, again.returns)
-    trace = trace_episode(
-        jax.tree.map(lambda x: x[0], seeds_params(0)),
-        CONFIG.network,
-        (0.0, 0.0, 0.0),
-        0,
-        SEED,
-        300,
-        False,
-        1.0,
-    )
+    single = jax.tree.map(lambda x: x[0], seeds_params(0))
+    traces = [
+        trace_episode(single, CONFIG.network, (0.0, 0.0, 0.0), i, SEED, 300, False, 1.0)
+        for i in range(EPISODES)
+    ]
+    # Its returns are those of mu alone (priorities 0, mu_scale 1) on each shared layout: the
+    # first STEPS rewards of that episode's trace (one 300-step program serves every episode).
+    for i, trace in enumerate(traces):
+        np.testing.assert_allclose(
+            result.returns[0, 0, 0, i], trace.rewards[:STEPS].sum(axis=0), atol=1e-5
+        )
+    trace = traces[0]
     counts = np.bincount(np.asarray(trace.actions), minlength=3) / len(trace.actions)
     assert np.all(np.abs(counts - 1 / 3) < 0.1), counts

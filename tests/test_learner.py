@@ -84,7 +84,13 @@ def test_layouts_same_update(layout, conv):
         network=NetworkConfig(padding="VALID", hidden=16, layout=layout, conv=conv),
         train=CONFIG.train,
     )
-    _, state, update = _setup()
+    # The reference is pinned (CONFIG's "auto" is unrolled/mixed on CPU): it differs from every
+    # compared case in layout or conv, so no case compares a program with itself.
+    reference = Config(
+        network=NetworkConfig(padding="VALID", hidden=16, layout="unrolled", conv="flax"),
+        train=CONFIG.train,
+    )
+    _, state, update = _setup(reference)
     _, _, update_other = _setup(other)
     batch = _batch(2)
     a, metrics_a = jax.jit(update)(state, batch)

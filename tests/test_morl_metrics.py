@@ -56,6 +56,12 @@ def test_expected_utility():
     assert front_expected_utility(returns, weights) == pytest.approx((5.0 / 3 + -4.0) / 2)
     with pytest.raises(ValueError, match="non-negative"):
         expected_utility(returns, [[1, -1, 1], [1, 0, 0]])
+    # The front's EU takes each weight's best point, not its own: (2, 0, 0) -> (1, 0, 0) prefers
+    # (3, 0, 0) (utility 3) to its own (-4, 6, 0) (utility -4); (1, 1, 1) keeps its own (1).
+    returns = [[3.0, 0.0, 0.0], [-4.0, 6.0, 0.0]]
+    weights = [[1, 1, 1], [2, 0, 0]]
+    assert expected_utility(returns, weights) == pytest.approx((1.0 + -4.0) / 2)
+    assert front_expected_utility(returns, weights) == pytest.approx((1.0 + 3.0) / 2)
 
 
 def test_pareto_front_and_summary():

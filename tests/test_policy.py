@@ -48,13 +48,21 @@ def test_batched_act_and_variants():
     rng = np.random.default_rng(0)
     obs = rng.integers(0, 256, size=(4, 50, 50, 1), dtype=np.uint8)
     weights = np.array([[1, 1, 1], [1, 0, 0], [0, 1, 0], [0.2, 0.3, 0.5]])
-    single = jax.tree.map(lambda x: x[0], PARAMS)
+    # Decisive decision values: b = +-20 puts d near 1 for ca and near 0 for fc and rg, so the
+    # variants disagree (at init every d is ~0.5 and both would pick the same actions).
+    single = tuple(
+        {**head, "scaling": {"w": jnp.float32(1.0), "b": jnp.float32(b)}}
+        for head, b in zip(jax.tree.map(lambda x: x[0], PARAMS), (20.0, -20.0, -20.0), strict=True)
+    )
+    picked = {}
     for use_dv in (True, False):
         policy = MODQNPolicy(single, CONFIG.network, use_decision_values=use_dv, mu_scale=0.0)
-        actions = policy.act(obs, weights)
+        picked[use_dv] = policy.act(obs, weights)
         pairs = zip(obs, weights, strict=True)
         expected = [reference_action(single, o, w, use_dv) for o, w in pairs]
-        np.testing.assert_array_equal(actions, expected)
+        np.testing.assert_array_equal(picked[use_dv], expected)
+    assert np.any(picked[True] != picked[False])
+    np.testing.assert_array_equal(policy.last_decision_values, np.ones((4, 3)))
     assert policy.act(obs, [1, 1, 1]).shape == (4,)
 
 

@@ -98,6 +98,7 @@ def test_paper_rows_reproduce_printed_deltas(variant):
     for i, printed_row in enumerate(PRINTED_DELTAS[variant]):
         for j, printed in enumerate(printed_row):
             lo, hi = delta_range(sums[i + 1, j], sums[0, j])
+            assert lo <= ours[i, j] <= hi, (variant, i + 1, j, ours[i, j], lo, hi)  # the code's
             tol = 0.005 if j == 3 else 0.05  # the printed Delta's own rounding
             consistent = lo - tol <= printed <= hi + tol
             if (variant, i + 1, j) == PAPER_SIGN_SLIP:

@@ -8,8 +8,9 @@ import pytest
 from modqn.checkpoint import RunError
 from modqn.config import ConfigError
 from modqn.plots import read_metrics
+from modqn.reporting import Table, headline_counts
 from modqn.reproduce import reproduce
-from modqn.results import evaluate_runs
+from modqn.results import evaluate_loaded, evaluate_runs, summarise
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,10 @@ def test_reproduce_writes_everything(reproduced):
     sums = np.array(results["tables"]["dv"]["sums"])
     np.testing.assert_allclose(sums[:, :3], per_seed.mean(0), atol=1e-3)
     assert results["headline_counts"]["paper_numbers"]["total_better_with_dv"] == 7
-    assert 0 <= results["headline_counts"]["ours"]["total_better_with_dv"] <= 9
+    # Ours: recounted from the written tables (results.json's sums).
+    sets = np.array(results["priority_sets"])
+    written = [Table(v, sets, np.array(results["tables"][v]["sums"])) for v in ("dv", "nodv")]
+    assert results["headline_counts"]["ours"] == headline_counts(*written)
     assert "\\cellcolor" in (reproduced / "table_dv.tex").read_text()
     assert len(read_metrics(reproduced / "dv" / "metrics.csv")) == 2  # one curve per seed
 
@@ -111,3 +115,9 @@ def test_module_swap_takes_the_other_runs_module(reproduced):
         swaps={"fc": reproduced / "nodv"},
     )
     assert out["variants"]["dv"][0]["priorities"] == [1.0, 1.0, 1.0]
+    # The numbers are the explicitly swapped run's, not the run's own.
+    sets = np.array([[1.0, 1.0, 1.0]])
+    explicit = summarise(evaluate_loaded([swapped], sets, episodes=2)[0].returns[0], sets)
+    assert out["variants"]["dv"] == explicit
+    own = evaluate_runs([reproduced / "dv"], priorities=(1, 1, 1), episodes=2, json=True)
+    assert own["variants"]["dv"] != explicit

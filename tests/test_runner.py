@@ -46,10 +46,31 @@ def test_run_folder_contents(full_run):
     assert all(leaf.shape[0] == 2 for leaf in _leaves(run.params))
 
 
-def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path):
+def _chunk_starts(monkeypatch) -> list[int]:
+    """The start step t0 of every training chunk that train_run runs from now on."""
+    import modqn.runner as runner
+
+    starts, compiled = [], runner.compiled_trainer
+
+    def spied(config):
+        init, run_chunk = compiled(config)
+
+        def chunk(state, t0):
+            starts.append(int(t0))
+            return run_chunk(state, t0)
+
+        return init, chunk
+
+    monkeypatch.setattr(runner, "compiled_trainer", spied)
+    return starts
+
+
+def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path, monkeypatch):
     part = tmp_path / "part"
     train_run(_with_steps(200), part, seeds=2, progress=False)
+    starts = _chunk_starts(monkeypatch)
     train_run(CONFIG, part, seeds=2, resume=True, progress=False)
+    assert starts == [200, 300]  # only the chunks the interrupted run had not trained
     resumed, uninterrupted = load_run(part, "last"), load_run(full_run, "last")
     for a, b in zip(_leaves(resumed.params), _leaves(uninterrupted.params), strict=True):
         np.testing.assert_array_equal(a, b)

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from modqn.config import Config, EnvConfig, NetworkConfig, TrainConfig
+from modqn.env import make_state, render_observation
+from modqn.env.constants import NUM_DIRT, REST_DISTANCE
 from modqn.train import linear_epsilon, make_train, seed_keys
 
 CONFIG = Config(
@@ -102,8 +104,21 @@ def test_vmapped_seeds_equal_separate_runs(trainer, chunk, vmapped_train):
 
 
 def test_replay_keeps_every_objective_reward(trainer, chunk):
+    # Facing the right wall (every action keeps the contact) on a charger, energy 0.5: the
+    # first transition's rewards are (ca, fc, rg) = (-1, 0, (1 - 0.5) * 0.1).
+    far_dirt = np.full((NUM_DIRT, 2), -6.5)
+    env_state = make_state([], [[6, 0, 1, 1]], far_dirt, [7.5 - REST_DISTANCE, 0.0], 0.0, 0.5)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(1))
+    state = state.replace(
+        env_state=jax.tree.map(lambda x: x[None], env_state),
+        obs=render_observation(env_state)[None],
+    )
     state, metrics = chunk(state, jnp.int32(0))
     assert state.replay.data.reward.shape == (32, 3)
     assert int(state.replay.size) == 8
     assert metrics.episode_return.shape == (8, 1, 3)
+    stored = np.asarray(state.replay.data.reward[:8])
+    np.testing.assert_allclose(stored[0], [-1.0, 0.0, 0.05], atol=1e-6)
+    # Stored plain (uncoupled) and in order: they add up to the episode's running returns.
+    assert not np.any(metrics.done)
+    np.testing.assert_allclose(np.cumsum(stored, axis=0), metrics.episode_return[:, 0], atol=1e-5)

@@ -220,13 +220,12 @@ def test_low_energy_penalty_takes_precedence_over_the_charge():
 
 
 def test_charger_contact_uses_the_skin_distance():
-    # Centre 0.505 from the charger's face: touching (0.505 <= 0.51).
-    state = _open([-2.0 + 0.005, 0.0], angle=math.pi / 2, chargers=[[0, 0, 1.5, 1]], energy=0.5)
-    _, facts = _run(state, [1])
-    np.testing.assert_allclose(facts[0].reward[2], 0.05, atol=1e-6)
-    state = _open([-2.1, 0.0], angle=math.pi / 2, chargers=[[0, 0, 1.5, 1]], energy=0.5)
-    _, facts = _run(state, [1])
-    assert float(facts[0].reward[2]) == 0.0
+    # Moving along the charger's left face (x = -1.5): 0.505 from it is a contact (<= 0.51, but
+    # beyond the radius 0.5, so only the skin makes it one), 0.515 is not.
+    for gap, rg in ((0.505, (1 - 0.5) * 0.1), (0.515, 0.0)):
+        state = _open([-1.5 - gap, 0.0], angle=math.pi / 2, chargers=[[0, 0, 1.5, 1]], energy=0.5)
+        _, facts = _run(state, [1])
+        np.testing.assert_allclose(facts[0].reward[2], rg, atol=1e-6)
 
 
 def test_wall_contact_uses_the_skin_distance_and_never_turns_the_agent():

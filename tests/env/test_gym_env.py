@@ -164,9 +164,15 @@ def test_mo_gymnasium_wrappers():
     assert truncated and not terminated
     np.testing.assert_allclose(info["episode"]["r"], total, rtol=1e-6)
     assert info["episode"]["l"] == 10
-    clipped = mo_gymnasium.wrappers.MOClipReward(mo_gymnasium.make("cleaner-v0"), 1, 0.0, 0.5)
-    clipped.reset(seed=0)
-    assert clipped.step(1)[1].shape == (3,)
+    # Facing the right wall: the step's reward is (-1, 0, 0), and clipping ca to [-0.5, 0.5]
+    # changes it in place (the env hands out a writable copy) to (-0.5, 0, 0).
+    state = make_state([], [], np.full((20, 2), -6.5), [7.5 - 0.505, 0.0])
+    for clip, ca in ((False, -1.0), (True, -0.5)):
+        env = mo_gymnasium.make("cleaner-v0")
+        env = mo_gymnasium.wrappers.MOClipReward(env, 0, -0.5, 0.5) if clip else env
+        env.reset(seed=0, options={"state": state})
+        reward = env.step(1)[1]
+        assert reward.dtype == np.float32 and reward.tolist() == [ca, 0.0, 0.0]
 
 
 @pytest.mark.parametrize("action", [3, -1, 1.5, "a", None, True, np.array([1])])
