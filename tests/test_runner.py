@@ -77,18 +77,38 @@ def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path, mo
     assert read_metrics(part / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
 
-def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path):
-    run = tmp_path / "damaged"
-    shutil.copytree(full_run, run)
-    latest = max(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
-    for f in (run / "checkpoints" / str(latest) / "state").rglob("*"):
+def _damage(run, step):
+    for f in (run / "checkpoints" / str(step) / "state").rglob("*"):
         if f.is_file():
             f.write_bytes(b"garbage")
+
+
+def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path, monkeypatch):
+    run = tmp_path / "damaged"
+    shutil.copytree(full_run, run)
+    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    latest = steps[-1]
+    assert latest == CONFIG.train.total_steps and len(steps) > 1
+    _damage(run, latest)
+    starts = _chunk_starts(monkeypatch)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         train_run(CONFIG, run, seeds=2, resume=True, progress=False)
-    assert any(f"checkpoints/{latest}" in str(w.message) for w in caught)
+    damaged = [str(w.message) for w in caught if "is damaged" in str(w.message)]
+    assert len(damaged) == 1 and f"checkpoints/{latest}" in damaged[0]
+    assert starts == [latest - CONFIG.train.chunk_steps]  # resumed from the previous one
+    assert (run / "damaged" / "checkpoints" / str(latest) / "state").is_dir()  # kept aside
     assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
+
+    for step in steps:
+        _damage(run, step)
+    before = (run / "metrics.csv").read_text()
+    with (
+        pytest.raises(RunError, match="every checkpoint is damaged"),
+        pytest.warns(UserWarning, match="is damaged"),
+    ):
+        train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    assert (run / "metrics.csv").read_text() == before
 
 
 def test_existing_folder_is_never_overwritten_without_a_flag(full_run):
@@ -243,6 +263,9 @@ def test_bad_module_sources_fail_before_the_folder_is_touched(full_run, tmp_path
     other_net = _adding_rg(full_run).replace(network=NetworkConfig(padding="VALID", hidden=8))
     with pytest.raises(ConfigError, match="train.init_modules: .*shapes differ"):
         train_run(other_net, existing, seeds=2, force=True, progress=False)
+    other_view = other_net.replace(network=dataclasses.replace(CONFIG.network, border=1))
+    with pytest.raises(ConfigError, match=r"ca: .* \('VALID', 0\), not \('VALID', 1\)"):
+        train_run(other_view, existing, seeds=2, force=True, progress=False)
     with pytest.raises(ConfigError, match="train.init_modules ca: .*--force would replace"):
         train_run(_adding_rg(existing), existing, seeds=2, force=True, progress=False)
     with pytest.raises(ConfigError, match="seeds: must be positive"):  # before any source

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,7 +123,9 @@ class CheckpointStore:
     def __init__(self, run_dir: Path, keep: int = 3, read_only: bool = False):
         self.run_dir = Path(run_dir)
         self.periodic = _manager(self.run_dir / "checkpoints", keep, read_only)
-        self.best = _manager(self.run_dir / "best", 1, read_only)
+        # As many as the periodic ones: a resume that falls back past a damaged checkpoint
+        # needs the best params saved with the one it falls back to.
+        self.best = _manager(self.run_dir / "best", keep, read_only)
 
     def save(self, step: int, state, params, best_params, meta: dict) -> None:
         """Save the training state and the best params at `step` (both atomic)."""
@@ -150,9 +153,11 @@ class CheckpointStore:
         """(step, state, best_params, meta) of the newest checkpoint that restores.
 
         A damaged checkpoint is reported (with its path) and the one before it is tried.
-        Returns None when there is no checkpoint.
+        Returns None when there is no checkpoint; raises RunError when every one is damaged
+        (starting afresh would replace the run's metrics).
         """
-        for step in reversed(self.steps()):
+        steps, damaged = self.steps(), []
+        for step in reversed(steps):
             try:
                 restored = self.periodic.restore(
                     step,
@@ -168,9 +173,34 @@ class CheckpointStore:
                     f"({type(error).__name__}: {error}); falling back to the previous one",
                     stacklevel=2,
                 )
+                damaged.append(step)
                 continue
+            self._set_aside(damaged)
             return step, restored.state, best, dict(restored.meta)
+        if steps:
+            raise RunError(
+                f"{self.run_dir / 'checkpoints'}: every checkpoint is damaged ({steps}); "
+                "nothing was changed (--force trains the run again from the start)"
+            )
         return None
+
+    def _set_aside(self, steps: list[int]) -> None:
+        """Move damaged checkpoints newer than the one resumed from into `damaged/`, kept
+        for inspection: training saves those steps again."""
+        for step in steps:
+            for name in ("checkpoints", "best"):
+                source = self.run_dir / name / str(step)
+                if source.exists():
+                    target = self.run_dir / "damaged" / name / str(step)
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.rmtree(target, ignore_errors=True)
+                    source.rename(target)
+            warnings.warn(
+                f"moved the damaged checkpoint {step} to {self.run_dir / 'damaged'}", stacklevel=3
+            )
+        if steps:
+            self.periodic.reload()
+            self.best.reload()
 
     def _restore_best(self, step: int, params_like):
         best_steps = [s for s in self.best.all_steps() if s <= step]
