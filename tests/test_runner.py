@@ -97,10 +97,10 @@ def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path, m
     damaged = [str(w.message) for w in caught if "is damaged" in str(w.message)]
     assert len(damaged) == 1 and f"checkpoints/{latest}" in damaged[0]
     assert starts == [latest - CONFIG.train.chunk_steps]  # resumed from the previous one
-    assert (run / "damaged" / "checkpoints" / str(latest) / "state").is_dir()  # kept aside
+    assert (run / "set_aside" / "checkpoints" / str(latest) / "state").is_dir()  # kept aside
     assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
-    for step in steps:
+    for step in sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit()):
         _damage(run, step)
     before = (run / "metrics.csv").read_text()
     with (
@@ -109,6 +109,43 @@ def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path, m
     ):
         train_run(CONFIG, run, seeds=2, resume=True, progress=False)
     assert (run / "metrics.csv").read_text() == before
+
+
+def test_resume_after_a_stop_between_the_two_saves_of_a_step(full_run, tmp_path, monkeypatch):
+    """The best params of a step are saved before its training state: a run stopped between
+    the two resumes from the step before, and saves the half-saved step again."""
+    run = tmp_path / "half_saved"
+    shutil.copytree(full_run, run)
+    latest = CONFIG.train.total_steps
+    shutil.rmtree(run / "checkpoints" / str(latest))
+    starts = _chunk_starts(monkeypatch)
+    with pytest.warns(UserWarning, match=f"moved best/{latest} to"):
+        train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    assert starts == [latest - CONFIG.train.chunk_steps]
+    assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
+    for a, b in zip(
+        _leaves(load_run(run, "best").params),
+        _leaves(load_run(full_run, "best").params),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_run_without_older_best_params_resumes_with_a_stand_in(full_run, tmp_path, monkeypatch):
+    """Runs written before every best step was kept have only the newest one: falling back
+    past a damaged checkpoint then takes that checkpoint's own params as the best, saying so."""
+    run = tmp_path / "old_format"
+    shutil.copytree(full_run, run)
+    latest = CONFIG.train.total_steps
+    for step in (run / "best").iterdir():
+        if step.name.isdigit() and int(step.name) != latest:
+            shutil.rmtree(step)
+    _damage(run, latest)
+    starts = _chunk_starts(monkeypatch)
+    with pytest.warns(UserWarning, match="stand in, and model selection starts again"):
+        train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    assert starts == [latest - CONFIG.train.chunk_steps]
+    assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
 
 def test_existing_folder_is_never_overwritten_without_a_flag(full_run):

@@ -5,6 +5,8 @@ A run folder holds:
   config.json         the full Config
   checkpoints/<step>  periodic checkpoints (training state, params, host metadata); the last few
   best/<step>         per-seed best params by mean recent total reward (the reference's selection)
+  set_aside/          checkpoints a resume stepped back past: damaged ones, and best params
+                      newer than the step resumed from (training saves those steps again)
   metrics.csv         one row per finished training episode
   training_curve.png  smoothed total reward over episodes
 
@@ -18,7 +20,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,10 +123,12 @@ class CheckpointStore:
 
     def __init__(self, run_dir: Path, keep: int = 3, read_only: bool = False):
         self.run_dir = Path(run_dir)
+        self.read_only = read_only
         self.periodic = _manager(self.run_dir / "checkpoints", keep, read_only)
-        # As many as the periodic ones: a resume that falls back past a damaged checkpoint
-        # needs the best params saved with the one it falls back to.
-        self.best = _manager(self.run_dir / "best", keep, read_only)
+        # One more than the periodic ones: a resume that falls back past a damaged checkpoint
+        # needs the best params saved with the one it falls back to, also when the run stopped
+        # between the two saves of a step (the best params are saved first).
+        self.best = _manager(self.run_dir / "best", keep + 1, read_only)
 
     def save(self, step: int, state, params, best_params, meta: dict) -> None:
         """Save the training state and the best params at `step` (both atomic)."""
@@ -152,11 +155,14 @@ class CheckpointStore:
     def restore_latest(self, state_like, params_like) -> tuple[int, Any, Any, dict] | None:
         """(step, state, best_params, meta) of the newest checkpoint that restores.
 
-        A damaged checkpoint is reported (with its path) and the one before it is tried.
-        Returns None when there is no checkpoint; raises RunError when every one is damaged
-        (starting afresh would replace the run's metrics).
+        A damaged checkpoint is reported (with its path) and the one before it is tried; what
+        lies past the one resumed from is moved to `set_aside/` (unless read-only). Without
+        best params up to that step (runs written by versions that kept only the newest), that
+        checkpoint's own params stand in for them and model selection starts again, with a
+        warning. Returns None when there is no checkpoint; raises RunError when every one is
+        damaged (starting afresh would replace the run's metrics).
         """
-        steps, damaged = self.steps(), []
+        steps = self.steps()
         for step in reversed(steps):
             try:
                 restored = self.periodic.restore(
@@ -166,46 +172,66 @@ class CheckpointStore:
                         meta=ocp.args.JsonRestore(),
                     ),
                 )
+                meta = dict(restored.meta)
                 best = self._restore_best(step, params_like)
+                if best is None:
+                    best = self.periodic.restore(
+                        step,
+                        args=ocp.args.Composite(
+                            params=ocp.args.StandardRestore(_abstract(params_like))
+                        ),
+                    ).params
+                    meta["best_score"] = [-float("inf")] * len(meta["best_score"])
+                    warnings.warn(
+                        f"{self.run_dir / 'best'} has no best params up to step {step}; the "
+                        f"params of checkpoint {step} stand in, and model selection starts again",
+                        stacklevel=2,
+                    )
             except Exception as error:  # noqa: BLE001 - any failure means this step is unusable
                 warnings.warn(
                     f"checkpoint {self.run_dir / 'checkpoints' / str(step)} is damaged "
-                    f"({type(error).__name__}: {error}); falling back to the previous one",
+                    f"({type(error).__name__}: {error}); trying the one before it, if any",
                     stacklevel=2,
                 )
-                damaged.append(step)
                 continue
-            self._set_aside(damaged)
-            return step, restored.state, best, dict(restored.meta)
+            if not self.read_only:
+                self._set_aside_after(step)
+            return step, restored.state, best, meta
         if steps:
             raise RunError(
                 f"{self.run_dir / 'checkpoints'}: every checkpoint is damaged ({steps}); "
-                "nothing was changed (--force trains the run again from the start)"
+                "--force trains the run again from the start"
             )
         return None
 
-    def _set_aside(self, steps: list[int]) -> None:
-        """Move damaged checkpoints newer than the one resumed from into `damaged/`, kept
+    def _set_aside_after(self, step: int) -> None:
+        """Move the periodic and best checkpoints newer than `step` into `set_aside/`, kept
         for inspection: training saves those steps again."""
-        for step in steps:
-            for name in ("checkpoints", "best"):
-                source = self.run_dir / name / str(step)
-                if source.exists():
-                    target = self.run_dir / "damaged" / name / str(step)
-                    target.parent.mkdir(parents=True, exist_ok=True)
-                    shutil.rmtree(target, ignore_errors=True)
-                    source.rename(target)
+        moved = []
+        for name, manager in (("checkpoints", self.periodic), ("best", self.best)):
+            for newer in sorted(s for s in manager.all_steps() if s > step):
+                target = self.run_dir / "set_aside" / name / str(newer)
+                suffix = 1
+                while target.exists():  # an earlier resume's: keep both
+                    target = target.with_name(f"{newer}.{suffix}")
+                    suffix += 1
+                target.parent.mkdir(parents=True, exist_ok=True)
+                (self.run_dir / name / str(newer)).rename(target)
+                moved.append(f"{name}/{newer}")
+        if moved:
             warnings.warn(
-                f"moved the damaged checkpoint {step} to {self.run_dir / 'damaged'}", stacklevel=3
+                f"resuming from step {step}: moved {', '.join(moved)} to "
+                f"{self.run_dir / 'set_aside'}",
+                stacklevel=3,
             )
-        if steps:
             self.periodic.reload()
             self.best.reload()
 
     def _restore_best(self, step: int, params_like):
+        """The newest best params saved at or before `step`, or None if there are none."""
         best_steps = [s for s in self.best.all_steps() if s <= step]
         if not best_steps:
-            raise RunError(f"{self.run_dir / 'best'}: no best-params checkpoint up to step {step}")
+            return None
         restored = self.best.restore(
             max(best_steps),
             args=ocp.args.Composite(params=ocp.args.StandardRestore(_abstract(params_like))),

@@ -204,7 +204,7 @@ class TrainConfig:
     chunk_steps: int = 10_000
     """Environment steps per jitted chunk (progress, metrics and checkpoints in between)."""
     keep_checkpoints: int = 3
-    """Periodic checkpoints kept besides the best."""
+    """Periodic checkpoints kept; the best params are kept for each of them (and one more)."""
     best_window: int = 100
     """Model selection: best mean total reward over this many recent episodes."""
 
