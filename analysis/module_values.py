@@ -30,6 +30,10 @@ ENERGIES = (1.0, 0.6, 0.3, 0.2, 0.12, 0.06)
 MIN_CHARGER_PIXELS = 30
 
 
+def _mean(values: np.ndarray) -> str:
+    return f"{values.mean():+7.2f}" if values.size else "    n/a"
+
+
 def views(states, energy: float, chargers: bool) -> jax.Array:
     states = states.replace(energy=jnp.full_like(states.energy, energy))
     if not chargers:
@@ -80,7 +84,7 @@ def main() -> None:
                     + " ".join(f"{v:7.2f}" for v in value.mean(axis=1))
                     + " "
                     + " ".join(f"{x:5.2f}" for x in d.mean(axis=1))
-                    + f"   {gain[in_view].mean():+7.2f} {gain[on_charger].mean():+7.2f}"
+                    + f"   {_mean(gain[in_view])} {_mean(gain[on_charger])}"
                 )
 
 

@@ -39,7 +39,9 @@ class NetworkOutput(NamedTuple):
 
 
 class Torso(nn.Module):
-    """Three convolutions with ReLU, no pooling, flattened: [B, 50, 50, 1] in [0, 1] -> [B, F]."""
+    """Three convolutions with ReLU, no pooling, flattened: [B, S, S, 1] in [0, 1] -> [B, F].
+
+    S = 50 + 2 x border (`Network.network_input`)."""
 
     padding: str
     conv: str  # "flax" | "im2col" | "lax" | "mixed"
@@ -105,7 +107,7 @@ def fused_objective_networks(
     Every network sees the same x, so the first convolution is one convolution with the G
     kernels concatenated (G x 32 output channels); each head's two hidden stream layers are
     one layer with their kernels concatenated. networks: G `ObjectiveNetwork` params;
-    x [B, 50, 50, 1] in [0, 1] -> q [G, B, A], raw decision value D [G, B].
+    x [B, S, S, 1] in [0, 1] (S = 50 + 2 x border) -> q [G, B, A], raw decision value D [G, B].
     """
     (features0, size0, stride0), *later = CONV_LAYERS
 
