@@ -35,6 +35,15 @@ def _leaves(tree):
     return [np.asarray(x) for x in jax.tree.leaves(tree)]
 
 
+def _assert_same_params(a, b):
+    for x, y in zip(_leaves(a), _leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def _checkpoint_steps(run):
+    return sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+
+
 def test_run_folder_contents(full_run):
     for name in ("run.json", "config.json", "metrics.csv", "training_curve.png"):
         assert (full_run / name).exists(), name
@@ -72,8 +81,7 @@ def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path, mo
     train_run(CONFIG, part, seeds=2, resume=True, progress=False)
     assert starts == [200, 300]  # only the chunks the interrupted run had not trained
     resumed, uninterrupted = load_run(part, "last"), load_run(full_run, "last")
-    for a, b in zip(_leaves(resumed.params), _leaves(uninterrupted.params), strict=True):
-        np.testing.assert_array_equal(a, b)
+    _assert_same_params(resumed.params, uninterrupted.params)
     assert read_metrics(part / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
 
@@ -86,7 +94,7 @@ def _damage(run, step):
 def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path, monkeypatch):
     run = tmp_path / "damaged"
     shutil.copytree(full_run, run)
-    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    steps = _checkpoint_steps(run)
     latest = steps[-1]
     assert latest == CONFIG.train.total_steps and len(steps) > 1
     _damage(run, latest)
@@ -100,7 +108,7 @@ def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path, m
     assert (run / "set_aside" / "checkpoints" / str(latest) / "state").is_dir()  # kept aside
     assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
-    for step in sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit()):
+    for step in _checkpoint_steps(run):
         _damage(run, step)
     before = (run / "metrics.csv").read_text()
     with (
@@ -123,12 +131,7 @@ def test_resume_after_a_stop_between_the_two_saves_of_a_step(full_run, tmp_path,
         train_run(CONFIG, run, seeds=2, resume=True, progress=False)
     assert starts == [latest - CONFIG.train.chunk_steps]
     assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
-    for a, b in zip(
-        _leaves(load_run(run, "best").params),
-        _leaves(load_run(full_run, "best").params),
-        strict=True,
-    ):
-        np.testing.assert_array_equal(a, b)
+    _assert_same_params(load_run(run, "best").params, load_run(full_run, "best").params)
 
 
 def test_a_run_without_older_best_params_resumes_with_a_stand_in(full_run, tmp_path, monkeypatch):
@@ -250,8 +253,7 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(
     out = train_run(config, tmp_path / "added", seeds=2, progress=False)
     source, added = load_run(full_run, "best"), load_run(out, "last")
     for i in (0, 1):  # loaded from the source's best checkpoint, seed by seed, and kept
-        for a, b in zip(_leaves(added.params[i]), _leaves(source.params[i]), strict=True):
-            np.testing.assert_array_equal(a, b)
+        _assert_same_params(added.params[i], source.params[i])
     init, _ = compiled_trainer(config)
     fresh = init(seed_keys(0, 2))
     assert any(
@@ -262,12 +264,8 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(
     start = with_modules(fresh, initial_modules(config, 2))
     for i in (0, 1):
         for tree in (start.learner.params[i], start.learner.target_params[i]):
-            for a, b in zip(_leaves(tree), _leaves(source.params[i]), strict=True):
-                np.testing.assert_array_equal(a, b)
-    for a, b in zip(
-        _leaves(start.learner.target_params[2]), _leaves(fresh.learner.params[2]), strict=True
-    ):
-        np.testing.assert_array_equal(a, b)
+            _assert_same_params(tree, source.params[i])
+    _assert_same_params(start.learner.target_params[2], fresh.learner.params[2])
 
     # Resumed from a checkpoint, the sources are not read again; the result is as uninterrupted.
     part = tmp_path / "part"
@@ -282,8 +280,7 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(
     # Without a checkpoint to resume from, the modules are loaded then.
     train_run(config, stopped_early, seeds=2, resume=True, progress=False)
     for run in (part, stopped_early):
-        for a, b in zip(_leaves(load_run(run, "last").params), _leaves(added.params), strict=True):
-            np.testing.assert_array_equal(a, b)
+        _assert_same_params(load_run(run, "last").params, added.params)
 
 
 def test_bad_module_sources_fail_before_the_folder_is_touched(full_run, tmp_path):
