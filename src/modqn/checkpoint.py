@@ -303,7 +303,7 @@ def load_modules(
     """{objective: run folder} -> {objective index: that run's module params [num_seeds, ...]}.
 
     Seed i gets the module of the other run's seed i; a run of one seed lends its module to
-    every seed. `flag` names the option in error messages. `view` (padding, border), when
+    every seed. `flag` names the option in error messages. `view` (`NetworkConfig.view`), when
     given, must be the other run's: a module reads the view as it was trained to, and two
     borders can give the same parameter shapes.
     """
@@ -321,11 +321,11 @@ def load_modules(
         except RunError as error:
             raise ConfigError(f"{flag} {objective}: {error}") from error
         other = loaded[folder]
-        other_view = (other.config.network.padding, other.config.network.border)
-        if view is not None and other_view != tuple(view):
+        other_view = other.config.network.view
+        if view is not None and other_view != view:
             raise ConfigError(
                 f"{flag} {objective}: {run_dir} sees the view with padding, border {other_view}, "
-                f"not {tuple(view)}"
+                f"not {view}"
             )
         if not isinstance(other.params, tuple):
             raise ConfigError(f"{flag} {objective}: {run_dir} uses a shared trunk (no modules)")

@@ -130,6 +130,12 @@ class NetworkConfig:
     conv: Literal["auto", "flax", "im2col", "lax", "mixed"] = "auto"
     """Convolution: flax's Conv, im2col, lax's (one per seed under vmap), mixed (lax, im2col)."""
 
+    @property
+    def view(self) -> tuple[str, int]:
+        """(padding, border): how the networks read the observation. A module's weights fit
+        only the view it was trained on, and two borders can give the same shapes."""
+        return (self.padding, self.border)
+
     def __post_init__(self) -> None:
         _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
         _require(self.hidden > 0, "network.hidden", f"must be positive, got {self.hidden}")

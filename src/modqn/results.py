@@ -93,8 +93,7 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
     from modqn.checkpoint import load_modules
     from modqn.evaluation import swap_modules
 
-    view = (run.config.network.padding, run.config.network.border)
-    replacements = load_modules(swaps, len(run.seeds), which, view=view)
+    replacements = load_modules(swaps, len(run.seeds), which, view=run.config.network.view)
     return dataclasses.replace(run, params=swap_modules(run.params, replacements))
 
 

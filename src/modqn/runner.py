@@ -150,8 +150,7 @@ def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -
                 f"train.init_modules {objective}: {source} is the run folder that --force would "
                 "replace; train into another folder"
             )
-    view = (config.network.padding, config.network.border)
-    modules = ckpt.load_modules(sources, seeds, flag="train.init_modules", view=view)
+    modules = ckpt.load_modules(sources, seeds, flag="train.init_modules", view=config.network.view)
     try:
         swap_modules(ckpt.abstract_params(config, seeds), modules)
     except ConfigError as error:
