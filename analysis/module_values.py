@@ -55,8 +55,15 @@ def main() -> None:
     on_charger = np.asarray(
         jax.vmap(lambda s: touching(s.agent_pos, s.chargers, s.charger_mask))(states)
     )
+    # Rendered once, for every run and seed: {(energy, chargers drawn): [B, 50, 50, 1]}.
+    observations = {
+        (energy, drawn): views(states, energy, drawn)
+        for energy in ENERGIES
+        for drawn in (True, False)
+    }
+    full = ENERGIES[0]
     charger_pixels = np.asarray(
-        (views(states, 1.0, True) != views(states, 1.0, False)).sum(axis=(1, 2, 3))
+        (observations[full, True] != observations[full, False]).sum(axis=(1, 2, 3))
     )
     in_view = (charger_pixels > MIN_CHARGER_PIXELS) & ~on_charger
     print(
@@ -74,8 +81,8 @@ def main() -> None:
             scaled = " ".join(f"{'d_' + o:>5}" for o in OBJECTIVE_SHORT)
             print(f"{'energy':>6} {names} {scaled}   V_rg: charger in view - removed, on - removed")
             for energy in ENERGIES:
-                with_chargers = net(params, views(states, energy, True))
-                without = net(params, views(states, energy, False))
+                with_chargers = net(params, observations[energy, True])
+                without = net(params, observations[energy, False])
                 value = np.asarray(with_chargers.q.mean(axis=-1))  # [O, B]
                 d = np.asarray(with_chargers.scaled_decision_value)
                 gain = value[rg] - np.asarray(without.q.mean(axis=-1))[rg]
