@@ -1,5 +1,6 @@
 """Tests for the per-objective dueling networks."""
 
+import dataclasses
 import functools
 
 import jax
@@ -11,6 +12,7 @@ from modqn.config import NetworkConfig
 from modqn.networks import (
     ObjectiveNetwork,
     count_flops,
+    count_update_flops,
     feature_map_sizes,
     make_network,
     num_features,
@@ -260,3 +262,29 @@ def test_init_has_flaxs_lecun_normal_kernels_and_zero_biases(trunk):
             expected = (a.size // a.shape[-1]) ** -0.5
             assert abs(float(jnp.std(a)) / expected - 1) < 0.15, jax.tree_util.keystr(path)
             assert float(jnp.max(jnp.abs(a))) <= 2 * expected / 0.87962566103423978 + 1e-6
+
+
+@pytest.mark.parametrize(
+    "network",
+    [
+        NetworkConfig(padding="VALID"),
+        NetworkConfig(padding="VALID", border=1),
+        NetworkConfig(padding="VALID", border=2, trunk="shared", hidden=32),
+    ],
+    ids=["valid", "border-1", "shared-trunk"],
+)
+def test_update_flop_count_matches_xlas_own(network):
+    """The bench's FLOPs per update, counted from the layer shapes, against XLA's cost
+    analysis of the update program, which also counts the elementwise, loss and optimiser
+    arithmetic (1 to 2% more here), and skips no computed product: with VALID padding no tap
+    falls on padding, so the two counts must agree, and ours must not be the larger."""
+    from modqn.bench.train_bench import _batch
+    from modqn.config import Config
+    from modqn.learner import init_learner, make_update
+
+    config = Config(network=dataclasses.replace(network, conv="flax"))
+    net = make_network(config.network)
+    state = init_learner(config, net, jax.random.key(0))
+    lowered = jax.jit(make_update(config, net)).lower(state, _batch(jax.random.key(1), 32))
+    ours = count_update_flops(config.network, 32)
+    assert 1.0 <= lowered.cost_analysis()["flops"] / ours <= 1.03

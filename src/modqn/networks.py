@@ -346,20 +346,47 @@ def num_features(padding: str, border: int = 0) -> int:
     return feature_map_sizes(padding, border)[-1] ** 2 * CONV_LAYERS[-1][0]
 
 
+def layer_flops(
+    network_config: NetworkConfig, num_actions: int = NUM_ACTIONS
+) -> tuple[tuple[float, ...], float]:
+    """Forward FLOPs (2 per multiply-add) per observation: each convolution's, and one
+    dueling head's (two hidden layers, then the V, D and A outputs)."""
+    padding, border = network_config.padding, network_config.border
+    convs, channels = [], 1
+    for (features, kernel, _), size in zip(
+        CONV_LAYERS, feature_map_sizes(padding, border), strict=True
+    ):
+        convs.append(2.0 * size * size * kernel * kernel * channels * features)
+        channels = features
+    hidden = network_config.hidden
+    head = 2 * 2.0 * num_features(padding, border) * hidden + 2.0 * hidden * (2 + num_actions)
+    return tuple(convs), head
+
+
 def count_flops(network_config: NetworkConfig, num_actions: int = NUM_ACTIONS) -> float:
     """Forward FLOPs (2 per multiply-add) per observation for one objective's network.
 
     About 9.1 MFLOP with SAME padding and 2.0 MFLOP with VALID (3.2 with a border of 1;
     hidden 128).
     """
-    padding, border = network_config.padding, network_config.border
-    flops, channels = 0.0, 1
-    for (features, kernel, _), size in zip(
-        CONV_LAYERS, feature_map_sizes(padding, border), strict=True
-    ):
-        flops += 2.0 * size * size * kernel * kernel * channels * features
-        channels = features
-    hidden = network_config.hidden
-    flops += 2 * 2.0 * num_features(padding, border) * hidden  # two hidden layers
-    flops += 2.0 * hidden * (1 + 1 + num_actions)  # V, D and A outputs
-    return flops
+    convs, head = layer_flops(network_config, num_actions)
+    return sum(convs) + head
+
+
+def count_update_flops(
+    network_config: NetworkConfig,
+    batch_size: int,
+    num_objectives: int = NUM_OBJECTIVES,
+    num_actions: int = NUM_ACTIONS,
+) -> float:
+    """FLOPs of the matrix products of one gradient update (`modqn.learner.make_update`),
+    from the layer shapes: per observation, the online networks' forward on s (F, every
+    objective's network, or one shared torso and the heads) and its backward (2F: input and
+    weight gradients of every layer, less the first convolution's input gradient, which
+    nothing needs and XLA drops), then the online and target forwards on s' (2F). Padding
+    taps count as computed. Optimiser and loss arithmetic are not counted."""
+    convs, head = layer_flops(network_config, num_actions)
+    torsos = num_objectives if network_config.trunk == "separate" else 1
+    forward = torsos * sum(convs) + num_objectives * head
+    backward = 2 * forward - torsos * convs[0]
+    return batch_size * (forward + backward + 2 * forward)

@@ -1,10 +1,10 @@
 """Speed of one gradient update and of the acting step, per network layout (`modqn bench train`).
 
-FLOPs per update are counted from the layer shapes (`modqn.networks.count_flops`, F per
-observation and objective): the online forward and backward passes on s, counted as 3F
-(backward = 2x forward), plus two forwards on s' (online network for the double-Q argmax,
-target network for its value): 5 * F * batch * objectives. Optimiser and loss arithmetic
-are not counted.
+FLOPs per update are counted from the layer shapes (`modqn.networks.count_update_flops`, F
+per observation and objective): the online forward and backward passes on s, 3F less the
+first convolution's input gradient (the observation needs none), plus two forwards on s'
+(online network for the double-Q argmax, target network for its value), times batch and
+objectives. Optimiser and loss arithmetic are not counted.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 from modqn.config import Config, NetworkConfig
 from modqn.env.constants import NUM_OBJECTIVES, OBS_SIZE
 from modqn.learner import init_learner, make_update
-from modqn.networks import count_flops, make_network
+from modqn.networks import count_flops, count_update_flops, make_network
 from modqn.replay import Transition
 from modqn.scalarization import select_action
 
@@ -217,7 +217,7 @@ def run_train_bench(
     base = Config(network=NetworkConfig(padding=padding, border=border))
     default = make_network(base.network)
     flops = count_flops(base.network)
-    gflop_per_update = 5.0 * flops * BATCH_SIZE * NUM_OBJECTIVES / 1e9
+    gflop_per_update = count_update_flops(base.network, BATCH_SIZE, NUM_OBJECTIVES) / 1e9
     peak = matmul_gflops(repeats=repeats)
 
     def with_network(**changes) -> Config:
