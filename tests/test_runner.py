@@ -110,13 +110,16 @@ def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path, m
 
     for step in _checkpoint_steps(run):
         _damage(run, step)
-    before = (run / "metrics.csv").read_text()
+    before = {name: (run / name).read_text() for name in ("metrics.csv", "config.json")}
+    longer = CONFIG.replace(
+        train=dataclasses.replace(CONFIG.train, total_steps=2 * CONFIG.train.total_steps)
+    )
     with (
         pytest.raises(RunError, match="every checkpoint is damaged"),
         pytest.warns(UserWarning, match="is damaged"),
     ):
-        train_run(CONFIG, run, seeds=2, resume=True, progress=False)
-    assert (run / "metrics.csv").read_text() == before
+        train_run(longer, run, seeds=2, resume=True, progress=False)
+    assert {name: (run / name).read_text() for name in before} == before
 
 
 def test_resume_after_a_stop_between_the_two_saves_of_a_step(full_run, tmp_path, monkeypatch):

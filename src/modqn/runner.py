@@ -256,7 +256,6 @@ def train_run(
         "status": "running",
         "steps_done": 0,
     }
-    ckpt.write_json_atomic(out / "config.json", config.to_dict())
     tc = config.train
     init, run_chunk = compiled_trainer(config)
     # Committed to its device (the default one, `jax.default_device` included), as restored
@@ -280,6 +279,8 @@ def train_run(
         best_score = [float(x) for x in meta["best_score"]]
         counts = [int(x) for x in meta["episodes"]]
         rows = _truncate_metrics(metrics_path, step)
+    # Written once the checkpoint is restored: a resume that fails leaves the run as it was.
+    ckpt.write_json_atomic(out / "config.json", config.to_dict())
     if not rows and step == 0:
         with open(metrics_path, "w", newline="") as f:
             csv.writer(f).writerow(METRIC_COLUMNS)
