@@ -137,3 +137,17 @@ def test_a_pinned_process_stops_on_sigint_even_when_its_caller_ignores_it():
     finally:
         proc.kill()
     assert proc.returncode != 0 and b"KeyboardInterrupt" in err
+
+
+def test_a_bad_module_source_fails_before_any_worker_starts(tmp_path, launched):
+    config = _variant(True)
+    config = config.replace(
+        train=dataclasses.replace(config.train, init_modules=(f"fc={tmp_path / 'nowhere'}",))
+    )
+    jobs = [
+        Job("dv", _variant(True), tmp_path / "dv", seeds=2),
+        Job("plus", config, tmp_path / "plus", seeds=2),
+    ]
+    with pytest.raises(ConfigError, match=r"train\.init_modules"):
+        train_in_processes(jobs, [frozenset({0})] * 2, logs=tmp_path, progress=False)
+    assert launched == [] and not (tmp_path / "dv").exists() and not (tmp_path / "plus").exists()

@@ -215,13 +215,17 @@ def train_in_processes(
     """Train every job at once, job i in a worker pinned to `groups[i]`; each worker's output
     goes to `logs / f"{job.name}.log"`. Returns the run folders once all have finished.
 
-    Every run folder is checked before any worker starts (`prepare_run_dir`), so a bad folder
-    fails here, not in a worker. Raises WorkerError if a worker fails: the others are stopped
-    and keep their last complete checkpoint."""
-    from modqn.runner import TrainProgress, prepare_run_dir, read_metrics
+    Every run folder, and every fresh run's `train.init_modules` sources, is checked before
+    any worker starts (`prepare_run_dir`, `initial_modules`), so a bad folder or source fails
+    here, not in a worker. Raises WorkerError if a worker fails: the others are stopped and
+    keep their last complete checkpoint."""
+    from modqn.runner import TrainProgress, initial_modules, prepare_run_dir, read_metrics
 
     if len(groups) != len(jobs):
         raise ValueError(f"{len(jobs)} jobs need {len(jobs)} core groups, got {len(groups)}")
+    for job in jobs:
+        if job.config.train.init_modules and not job.resume:
+            initial_modules(job.config, job.seeds)
     for job in jobs:
         prepare_run_dir(job.out, job.config, job.seeds, job.seed, job.resume, force=False)
     done = {job.name: _steps_done(job.out) if job.resume else 0 for job in jobs}
