@@ -26,7 +26,7 @@ from modqn.results import evaluate_loaded
 
 # (run folder under ROOT or "joint", its row label, the priority sets it plays).
 AGENTS = (
-    ("joint", "jointly trained", ((1, 1, 1), (0, 0, 1))),
+    ("joint", "jointly trained", ((1, 1, 1), (1, 1, 0), (0, 0, 1))),
     ("ca-fc", "1. ca and fc only", ((1, 1, 0),)),
     ("plus-rg-100k", "2. rg added, 100,000 steps", ((1, 1, 1), (1, 1, 0), (0, 0, 1))),
     ("plus-rg", "3. rg added, 200,000 steps", ((1, 1, 1), (0, 0, 1), (0.5, 0.3, 0.2))),
