@@ -223,10 +223,9 @@ def train_in_processes(
 
     if len(groups) != len(jobs):
         raise ValueError(f"{len(jobs)} jobs need {len(jobs)} core groups, got {len(groups)}")
-    for job in jobs:
+    for job in jobs:  # as `train_run` checks them, before the folder is looked at
         if job.config.train.init_modules and not job.resume:
             initial_modules(job.config, job.seeds)
-    for job in jobs:
         prepare_run_dir(job.out, job.config, job.seeds, job.seed, job.resume, force=False)
     done = {job.name: _steps_done(job.out) if job.resume else 0 for job in jobs}
     bar = TrainProgress(
