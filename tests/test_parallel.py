@@ -45,6 +45,17 @@ def test_choose_core_groups(monkeypatch):
         choose_core_groups(2, "on", long)
 
 
+def test_a_worker_on_one_core_turns_off_the_concurrency_scheduler_unless_told_otherwise():
+    flag = "--xla_cpu_enable_concurrency_optimized_scheduler"
+    assert parallel._xla_flags("", frozenset({3})) == f"{flag}=false"
+    assert parallel._xla_flags("--xla_dump_to=/tmp/x", frozenset({0})) == (
+        f"--xla_dump_to=/tmp/x {flag}=false"
+    )
+    assert parallel._xla_flags(f"{flag}=true", frozenset({0})) == f"{flag}=true"  # the caller's
+    assert parallel._xla_flags("", frozenset({0, 1})) == ""  # threads to overlap work on
+    assert parallel._xla_flags("--xla_dump_to=/tmp/x", frozenset({0, 1})) == "--xla_dump_to=/tmp/x"
+
+
 @pytest.fixture
 def launched(monkeypatch):
     """Every worker launched: (job name, process, log)."""
@@ -73,7 +84,11 @@ def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, lau
     for (_, proc, log), job, cores in zip(launched, jobs, groups, strict=True):
         assert proc.returncode == 0
         said = [line for line in log.read_text().splitlines() if "modqn worker:" in line]
-        assert said == [f"modqn worker: {job.out} on CPU cores {sorted(cores)}"]  # its affinity
+        assert said[0] == f"modqn worker: {job.out} on CPU cores {sorted(cores)}"  # its affinity
+        assert said[1].startswith("modqn worker: XLA_FLAGS=") and said[1].endswith(
+            "--xla_cpu_enable_concurrency_optimized_scheduler=false"  # one core each
+        )
+    # ... and the runs are the same as in this process (both cores, XLA's default scheduler).
     for job in jobs:
         here = train_run(job.config, tmp_path / "here" / job.name, seeds=2, progress=False)
         assert (job.out / "metrics.csv").read_text() == (here / "metrics.csv").read_text()

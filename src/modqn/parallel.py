@@ -11,11 +11,12 @@ share of the cores, rather than one after the other. Each run's numbers do not d
 a run trained in a worker gives the same metrics as one trained in the caller's process.
 
 A worker is a new Python process that pins itself to its cores before anything starts JAX (so
-XLA sizes its thread pool to them); it trains with `modqn.runner.train_run` and writes its run
-folder as usual. The caller follows the workers through their run folders (run.json's
-`steps_done`, metrics.csv), shows one progress bar per run, and stops every worker (with
-SIGINT, so the last complete checkpoint stays the resume point) when one fails or it is
-interrupted.
+XLA sizes its thread pool to them; a worker on one core also turns off XLA's
+concurrency-optimised scheduler, `ONE_CORE_XLA_FLAGS`); it trains with
+`modqn.runner.train_run` and writes its run folder as usual. The caller follows the workers
+through their run folders (run.json's `steps_done`, metrics.csv), shows one progress bar per
+run, and stops every worker (with SIGINT, so the last complete checkpoint stays the resume
+point) when one fails or it is interrupted.
 """
 
 from __future__ import annotations
@@ -42,6 +43,14 @@ STOP_GRACE_S = 60.0
 AUTO_MIN_STEPS = 20_000
 """`auto` trains in parallel only runs at least this long: a worker's start and compilation
 take about half a minute, which a run as short as the smoke preset's does not win back."""
+
+ONE_CORE_XLA_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false",)
+"""XLA flags of a worker pinned to one core. The concurrency-optimised scheduler orders a
+program's operations so that independent ones can run at the same time on several threads; on
+one core nothing runs at the same time, and the larger working set that order keeps live cost
+the quick preset's training about 10% of its speed (docs/performance.md). It changes the order
+of the operations, not their arithmetic: the runs are the same, number for number. A flag the
+caller's XLA_FLAGS already sets is left as the caller set it."""
 
 Parallel = Literal["auto", "on", "off"]
 
@@ -117,12 +126,25 @@ def choose_core_groups(n: int, parallel: Parallel, total_steps: int) -> list[fro
     return groups
 
 
-def _worker_env() -> dict[str, str]:
+def _xla_flags(flags: str, cores: frozenset[int]) -> str:
+    """XLA_FLAGS for a worker on `cores`: the caller's `flags`, plus `ONE_CORE_XLA_FLAGS` on one
+    core where `flags` does not set them."""
+    if len(cores) != 1:
+        return flags
+    set_already = {flag.split("=")[0] for flag in flags.split()}
+    added = [flag for flag in ONE_CORE_XLA_FLAGS if flag.split("=")[0] not in set_already]
+    return " ".join([*flags.split(), *added])
+
+
+def _worker_env(cores: frozenset[int]) -> dict[str, str]:
     """The caller's environment, plus its persistent compilation cache settings (set in code,
-    they would not reach a new process otherwise)."""
+    they would not reach a new process otherwise) and the XLA flags for `cores`."""
     import jax
 
     env = dict(os.environ)
+    env["XLA_FLAGS"] = _xla_flags(env.get("XLA_FLAGS", ""), cores)
+    if not env["XLA_FLAGS"]:
+        del env["XLA_FLAGS"]
     cache_dir = jax.config.jax_compilation_cache_dir
     if cache_dir:
         env["JAX_COMPILATION_CACHE_DIR"] = str(cache_dir)
@@ -155,7 +177,7 @@ def pinned_python(
     cores_arg = ",".join(map(str, sorted(cores)))
     return subprocess.Popen(
         [sys.executable, "-c", _PINNED_BOOT, cores_arg, module, function, *args],
-        env=_worker_env(),
+        env=_worker_env(cores),
         **popen,
     )
 
@@ -274,6 +296,8 @@ def _main(argv: list[str]) -> None:
     """A worker (started by `_launch`, pinned already): train the run of the JSON spec argv[0]."""
     spec = json.loads(argv[0])
     print(f"modqn worker: {spec['out']} on CPU cores {sorted(os.sched_getaffinity(0))}", flush=True)
+    if os.environ.get("XLA_FLAGS"):
+        print(f"modqn worker: XLA_FLAGS={os.environ['XLA_FLAGS']}", flush=True)
     from modqn.runner import train_run
 
     train_run(
