@@ -4,11 +4,25 @@ Training runs use 2 seeds, as the runner and reproduction tests do: one compiled
 """
 
 import json
+import subprocess
+import sys
 
 import pytest
 
 from modqn.cli import main, parse_priorities
 from modqn.config import ConfigError
+
+
+def test_importing_modqn_leaves_jax_to_be_configured():
+    # No module starts JAX's backend when imported: `modqn` sets XLA_FLAGS before it starts
+    # (`use_one_core_xla_flags`), and a user can still configure JAX after importing modqn.
+    code = (
+        "import jax, modqn, modqn.cli, modqn.env.gym_env, modqn.runner, modqn.reproduce, "
+        "modqn.evaluation, modqn.play, modqn.video, modqn.bench.train_bench; "
+        "jax.config.update('jax_num_cpu_devices', 2); "
+        "assert len(jax.devices('cpu')) == 2, jax.devices()"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
 
 def test_parse_priorities():

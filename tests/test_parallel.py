@@ -56,6 +56,20 @@ def test_a_worker_on_one_core_turns_off_the_concurrency_scheduler_unless_told_ot
     assert parallel._xla_flags("--xla_dump_to=/tmp/x", frozenset({0, 1})) == "--xla_dump_to=/tmp/x"
 
 
+def test_modqn_on_one_core_gets_the_one_core_flags(monkeypatch):
+    flag = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    parallel.use_one_core_xla_flags()
+    assert "XLA_FLAGS" not in os.environ
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {1}, raising=False)
+    parallel.use_one_core_xla_flags()
+    assert os.environ["XLA_FLAGS"] == flag
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x")
+    parallel.use_one_core_xla_flags()
+    assert os.environ["XLA_FLAGS"] == f"--xla_dump_to=/tmp/x {flag}"
+
+
 @pytest.fixture
 def launched(monkeypatch):
     """Every worker launched: (job name, process, log)."""

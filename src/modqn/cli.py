@@ -276,8 +276,10 @@ def main(argv: list[str] | None = None) -> int:
     if command not in HANDLERS:
         print(f"modqn: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    from modqn.parallel import WorkerError, use_one_core_xla_flags
+
+    use_one_core_xla_flags()  # before anything starts JAX's backend
     from modqn.checkpoint import RunError
-    from modqn.parallel import WorkerError
     from modqn.play import PlayError
 
     try:

@@ -45,7 +45,8 @@ AUTO_MIN_STEPS = 20_000
 take about half a minute, which a run as short as the smoke preset's does not win back."""
 
 ONE_CORE_XLA_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false",)
-"""XLA flags of a worker pinned to one core. The concurrency-optimised scheduler orders a
+"""XLA flags of a process on one core: a worker pinned to one, or `modqn` run on one
+(`use_one_core_xla_flags`). The concurrency-optimised scheduler orders a
 program's operations so that independent ones can run at the same time on several threads; on
 one core nothing runs at the same time, and the larger working set that order keeps live cost
 the quick preset's training about 10% of its speed (docs/performance.md). It changes the order
@@ -134,6 +135,16 @@ def _xla_flags(flags: str, cores: frozenset[int]) -> str:
     set_already = {flag.split("=")[0] for flag in flags.split()}
     added = [flag for flag in ONE_CORE_XLA_FLAGS if flag.split("=")[0] not in set_already]
     return " ".join([*flags.split(), *added])
+
+
+def use_one_core_xla_flags() -> None:
+    """Give this process `ONE_CORE_XLA_FLAGS`, as a worker gets them, where it may use one core
+    only (`taskset -c 0 modqn train ...`). XLA reads XLA_FLAGS when JAX's backend starts, so
+    `modqn`'s commands call this first thing (importing modqn does not start the backend)."""
+    if hasattr(os, "sched_getaffinity"):
+        flags = _xla_flags(os.environ.get("XLA_FLAGS", ""), frozenset(os.sched_getaffinity(0)))
+        if flags:
+            os.environ["XLA_FLAGS"] = flags
 
 
 def _worker_env(cores: frozenset[int]) -> dict[str, str]:

@@ -3,13 +3,14 @@
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from modqn.env import EnvParams, make_state, render_observation, reset_state
 from modqn.env.constants import NUM_DIRT
-from modqn.env.observation import agent_gray
+from modqn.env.observation import _ROW_AHEAD, agent_gray
 
 FAR_DIRT = np.full((NUM_DIRT, 2), -6.5)
 _render = jax.jit(render_observation)
@@ -21,6 +22,13 @@ def _view(pos=(0.0, 0.0), angle=0.0, obstacles=(), chargers=(), dirt=FAR_DIRT, e
     image = np.asarray(_render(state))
     assert image.shape == (50, 50, 1) and image.dtype == np.uint8
     return image[:, :, 0]
+
+
+def test_row_distances_are_jaxs_to_the_bit():
+    # A NumPy constant (importing the renderer starts no backend), as JAX computes it.
+    expected = (50 - 0.5 - jnp.arange(50, dtype=jnp.float32)) / 10.0
+    assert _ROW_AHEAD.dtype == np.float32
+    np.testing.assert_array_equal(_ROW_AHEAD, np.asarray(expected))
 
 
 def reference_view(state):

@@ -26,8 +26,12 @@ WORD_BITS = 25
 """Columns per bitmask word: a row of 50 columns is two uint32 words (no uint64 without x64)."""
 NUM_WORDS = OBS_SIZE // WORD_BITS
 CENTRE_COLUMN = OBS_SIZE / 2 - 0.5  # column coordinate of the agent's centre (24.5)
-_ROW_AHEAD = (OBS_SIZE - 0.5 - jnp.arange(OBS_SIZE, dtype=jnp.float32)) / PIXELS_PER_UNIT
-"""v of each row: how far ahead of the agent's centre its pixel centres lie, [H]."""
+_ROW_AHEAD = (OBS_SIZE - 0.5 - np.arange(OBS_SIZE, dtype=np.float32)) * np.float32(
+    1.0 / PIXELS_PER_UNIT
+)
+"""v of each row: how far ahead of the agent's centre its pixel centres lie, [H]. NumPy, so that
+importing the module does not start JAX's backend; times the float32 reciprocal, as XLA
+computes a division by a constant (the same values to the bit as `jnp`'s, in the tests)."""
 _AXIS_EPS = 1e-20  # |direction component| below this counts as axis-aligned
 DIRT_REACH = 7
 """Rows (and columns) of pixels one dirt item can cover: a disc of radius 3 pixels."""

@@ -11,7 +11,7 @@ from modqn.env.layout import reset_state
 from modqn.env.types import EnvParams, EnvState
 
 # Shapes and dtypes of the state's leaves, from a layout traced once (nothing is computed).
-_TEMPLATE = jax.eval_shape(reset_state, jax.random.PRNGKey(0), EnvParams())
+_TEMPLATE = jax.eval_shape(lambda: reset_state(jax.random.PRNGKey(0), EnvParams()))
 _LEAVES, _TREEDEF = jax.tree.flatten(_TEMPLATE)
 _KEY_SIZE = 2  # a raw jax.random.PRNGKey: uint32 [2]
 _SIZES = [int(np.prod(leaf.shape)) for leaf in _LEAVES]
