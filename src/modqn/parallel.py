@@ -137,14 +137,21 @@ def _xla_flags(flags: str, cores: frozenset[int]) -> str:
     return " ".join([*flags.split(), *added])
 
 
+def _set_xla_flags(env, cores: frozenset[int]) -> None:
+    """Set `env`'s XLA_FLAGS (a dict or `os.environ`) to `_xla_flags` for `cores`; none if empty."""
+    flags = _xla_flags(env.get("XLA_FLAGS", ""), cores)
+    if flags:
+        env["XLA_FLAGS"] = flags
+    else:
+        env.pop("XLA_FLAGS", None)
+
+
 def use_one_core_xla_flags() -> None:
     """Give this process `ONE_CORE_XLA_FLAGS`, as a worker gets them, where it may use one core
     only (`taskset -c 0 modqn train ...`). XLA reads XLA_FLAGS when JAX's backend starts, so
     `modqn`'s commands call this first thing (importing modqn does not start the backend)."""
     if hasattr(os, "sched_getaffinity"):
-        flags = _xla_flags(os.environ.get("XLA_FLAGS", ""), frozenset(os.sched_getaffinity(0)))
-        if flags:
-            os.environ["XLA_FLAGS"] = flags
+        _set_xla_flags(os.environ, frozenset(os.sched_getaffinity(0)))
 
 
 def _worker_env(cores: frozenset[int]) -> dict[str, str]:
@@ -153,9 +160,7 @@ def _worker_env(cores: frozenset[int]) -> dict[str, str]:
     import jax
 
     env = dict(os.environ)
-    env["XLA_FLAGS"] = _xla_flags(env.get("XLA_FLAGS", ""), cores)
-    if not env["XLA_FLAGS"]:
-        del env["XLA_FLAGS"]
+    _set_xla_flags(env, cores)
     cache_dir = jax.config.jax_compilation_cache_dir
     if cache_dir:
         env["JAX_COMPILATION_CACHE_DIR"] = str(cache_dir)
