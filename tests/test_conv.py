@@ -1,4 +1,7 @@
-"""Tests for the convolution kernels: every one computes `nn.Conv`'s maths."""
+"""Tests for the convolution kernels: every one computes `nn.Conv`'s maths.
+
+The kernels under test run jitted (as in training): run eagerly, each of an im2col's many slices
+would compile on its own."""
 
 import re
 
@@ -31,7 +34,7 @@ def _inputs(kernel, seeds=None, seed=1):
 def test_im2col_conv_matches_lax(padding, kernel, stride):
     x, w, b = _inputs(kernel)
     np.testing.assert_allclose(
-        im2col_conv(x, w, b, (stride, stride), padding),
+        jax.jit(im2col_conv, static_argnums=(3, 4))(x, w, b, (stride, stride), padding),
         _lax(x, w, b, stride, padding),
         rtol=1e-4,
         atol=1e-4,
@@ -51,7 +54,7 @@ def test_gradients_match_lax(conv, padding, kernel, stride):
         loss(lambda x, w, b: conv2d(x, w, b, (stride, stride), padding, conv)), (0, 1, 2)
     )
     reference = jax.grad(loss(lambda x, w, b: _lax(x, w, b, stride, padding)), (0, 1, 2))
-    for got, want in zip(ours(x, w, b), reference(x, w, b), strict=True):
+    for got, want in zip(jax.jit(ours)(x, w, b), reference(x, w, b), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
 
 
@@ -93,7 +96,7 @@ def test_conv_gradients_are_autodiffs(padding, size, kernel, stride):
 
     out, vjp = jax.vjp(conv, x, w, b)
     g = jnp.asarray(rng.normal(size=out.shape), jnp.float32)
-    ours = conv_gradients(x, w, g, stride, padding)
+    ours = jax.jit(conv_gradients, static_argnums=(3, 4))(x, w, g, tuple(stride), padding)
     for got, want in zip(ours, vjp(g), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-5)
     with pytest.raises(AssertionError, match="cotangent"):

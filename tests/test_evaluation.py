@@ -23,7 +23,7 @@ SETS = [(1.0, 1.0, 1.0), (1.0, 0.0, 1.0)]
 
 
 def seeds_params(key: int, seeds: int = 2):
-    return jax.vmap(NET.init)(jax.random.split(jax.random.key(key), seeds))
+    return jax.jit(jax.vmap(NET.init))(jax.random.split(jax.random.key(key), seeds))
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def test_layouts_are_shared_by_runs_and_priority_sets(models):
         assert jnp.array_equal(jax.random.key_data(reset_keys[i]), jax.random.key_data(expected[0]))
         assert jnp.array_equal(jax.random.key_data(step_roots[i]), jax.random.key_data(expected[1]))
     env = Cleaner()
-    _, first_state = env.reset(reset_keys[1], env.default_params)
+    _, first_state = jax.jit(env.reset)(reset_keys[1], env.default_params)
     single = lambda p, prio: trace_episode(
         jax.tree.map(lambda x: x[0], p),
         CONFIG.network,

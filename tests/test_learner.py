@@ -1,6 +1,7 @@
 """Tests for one gradient update and the target update."""
 
 import dataclasses
+import functools
 
 import chex
 import jax
@@ -39,7 +40,8 @@ def _batch(seed, batch=8):
 
 def _setup(config=CONFIG):
     network = make_network(config.network)
-    return network, init_learner(config, network, jax.random.key(0)), make_update(config, network)
+    state = jax.jit(functools.partial(init_learner, config, network))(jax.random.key(0))
+    return network, state, make_update(config, network)
 
 
 def _differs(a, b):

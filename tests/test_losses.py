@@ -101,7 +101,7 @@ def test_coupling_enters_q_loss_not_decision_loss():
 
 def test_scaling_loss_gradient_skips_decision_value_head():
     network = make_network(NetworkConfig(padding="VALID", hidden=8, conv="flax"))
-    params = network.init(jax.random.key(0))
+    params = jax.jit(network.init)(jax.random.key(0))
     obs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (4, 50, 50, 1), dtype=np.uint8))
 
     def loss(p):

@@ -161,7 +161,7 @@ def test_vmapped_over_seeds_equals_each_seed(layout, conv):
     # lax's convolution is unrolled under vmap (a custom batching rule): same values, gradients.
     network = _network(layout=layout, conv=conv).network
     keys = jax.random.split(jax.random.key(5), 2)
-    params = jax.vmap(network.init)(keys)
+    params = jax.jit(jax.vmap(network.init))(keys)
     obs = jnp.stack([_obs(2, seed=2), _obs(2, seed=3)])
     value_and_grad = jax.value_and_grad(functools.partial(_output_loss, network))
     batched = jax.jit(jax.vmap(value_and_grad))(params, obs)
@@ -175,7 +175,8 @@ def test_vmapped_over_seeds_equals_each_seed(layout, conv):
 @pytest.mark.parametrize("layout", ["unrolled", "fused"])
 def test_apply_sets_equals_apply(layout):
     network = _network(layout=layout, conv="im2col").network
-    online, target = network.init(jax.random.key(6)), network.init(jax.random.key(7))
+    init = jax.jit(network.init)
+    online, target = init(jax.random.key(6)), init(jax.random.key(7))
     obs = _obs(3)
     both = jax.jit(network.apply_sets, static_argnames="objectives")
     for sets in ((online, target), (target,)):
@@ -246,10 +247,10 @@ def test_flop_counts():
 @pytest.mark.parametrize("trunk", ["separate", "shared"])
 def test_init_has_flaxs_lecun_normal_kernels_and_zero_biases(trunk):
     net = make_network(NetworkConfig(padding="VALID", hidden=64, trunk=trunk))
-    ours = net.init(jax.random.key(0))
+    ours = jax.jit(net.init)(jax.random.key(0))
     reference = net._objective_module() if trunk == "separate" else net._torso()
     obs = jnp.zeros((1, 50, 50, 1))
-    flax_params = reference.init(jax.random.key(1), obs)["params"]
+    flax_params = jax.jit(reference.init)(jax.random.key(1), obs)["params"]
     mine = ours[0]["network"] if trunk == "separate" else ours["trunk"]
     assert jax.tree.structure(mine) == jax.tree.structure(flax_params)
     for (path, a), b in zip(
@@ -284,7 +285,7 @@ def test_update_flop_count_matches_xlas_own(network):
 
     config = Config(network=dataclasses.replace(network, conv="flax"))
     net = make_network(config.network)
-    state = init_learner(config, net, jax.random.key(0))
+    state = jax.jit(functools.partial(init_learner, config, net))(jax.random.key(0))
     lowered = jax.jit(make_update(config, net)).lower(state, _batch(jax.random.key(1), 32))
     ours = count_update_flops(config.network, 32)
     assert 1.0 <= lowered.cost_analysis()["flops"] / ours <= 1.03

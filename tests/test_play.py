@@ -16,7 +16,7 @@ CONFIG = Config.smoke()
 
 def fake_run():
     net = make_network(CONFIG.network)
-    params = jax.vmap(net.init)(jax.random.split(jax.random.key(5), 1))
+    params = jax.jit(jax.vmap(net.init))(jax.random.split(jax.random.key(5), 1))
     return Run(Path("x"), CONFIG, (0,), params, "best")
 
 

@@ -212,9 +212,10 @@ def test_the_shared_program_ignores_exactly_the_fields_it_drops():
         eval=EvalConfig(episodes=3, seed=1, max_steps=10),
         preset="custom",
     )
-    assert _lowered_chunk(host_only) == _lowered_chunk(CONFIG)
+    program = _lowered_chunk(CONFIG)
+    assert _lowered_chunk(host_only) == program
     read = CONFIG.replace(train=dataclasses.replace(CONFIG.train, learning_rate=1e-3))
-    assert _lowered_chunk(read) != _lowered_chunk(CONFIG)
+    assert _lowered_chunk(read) != program
 
 
 def test_a_running_training_redraws_its_curve(tmp_path, monkeypatch):

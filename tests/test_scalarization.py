@@ -52,17 +52,22 @@ def test_zero_priority_removes_objective():
     np.testing.assert_allclose(with_zero, base, rtol=1e-6)
 
 
+def _per_key(select):
+    """`select(key)` for each key, jitted (eagerly, each operation would compile on its own)."""
+    return lambda keys: jax.jit(jax.vmap(select))(keys)
+
+
 def test_use_decision_values_false_equals_unit_d():
     q = jnp.array([[0.0, 0.6, 1.0], [1.0, 0.5, 0.0], [0.2, 0.3, 0.1]])
     d = jnp.array([0.9, 0.05, 0.3])
     p = jnp.ones(3)
     keys = jax.random.split(jax.random.key(0), 200)
-    off = jax.vmap(lambda k: select_action(k, q, d, p, 0.3, jnp.array(False), 0.01))(keys)
-    unit = jax.vmap(lambda k: select_action(k, q, jnp.ones(3), p, 0.3, jnp.array(True), 0.01))(keys)
+    off = _per_key(lambda k: select_action(k, q, d, p, 0.3, jnp.array(False), 0.01))(keys)
+    unit = _per_key(lambda k: select_action(k, q, jnp.ones(3), p, 0.3, jnp.array(True), 0.01))(keys)
     np.testing.assert_array_equal(off, unit)
     # And decision values do matter when enabled.
-    on = jax.vmap(lambda k: select_action(k, q, d, p, 0.0, jnp.array(True), 0.01))(keys)
-    off0 = jax.vmap(lambda k: select_action(k, q, d, p, 0.0, jnp.array(False), 0.01))(keys)
+    on = _per_key(lambda k: select_action(k, q, d, p, 0.0, jnp.array(True), 0.01))(keys)
+    off0 = _per_key(lambda k: select_action(k, q, d, p, 0.0, jnp.array(False), 0.01))(keys)
     assert np.all(np.asarray(on) == 2) and np.all(np.asarray(off0) == 1)
 
 

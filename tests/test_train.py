@@ -1,7 +1,5 @@
 """The training loop's mechanics: schedules, target updates, seeds, vmapping over seeds."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,13 +17,15 @@ CONFIG = Config(
         total_steps=24,
         replay_size=32,
         batch_size=4,
-        learning_starts=8,
+        learning_starts=12,
         train_period=4,
         target_update_period=16,
         epsilon_decay_steps=16,
-        chunk_steps=8,
+        chunk_steps=4,
     ),
 )
+"""Chunks of 4 steps: the first update lands at step 12 (the third chunk), the target copy at
+step 16 (the fourth). Every test of this file runs this one compiled program."""
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +53,12 @@ def test_target_network_changes_only_at_its_period(trainer, chunk):
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     initial = state.learner.params
     assert _same(state.learner.target_params, initial)
-    state, _ = chunk(state, jnp.int32(0))  # steps 0..7: one update lands at step 8
+    for t0 in (0, 4):
+        state, _ = chunk(state, jnp.int32(t0))
+    state, _ = chunk(state, jnp.int32(8))  # steps 8..11: the first update lands at step 12
     assert not _same(state.learner.params, initial)
     assert _same(state.learner.target_params, initial)
-    state, _ = chunk(state, jnp.int32(8))  # the target is copied at step 16
+    state, _ = chunk(state, jnp.int32(12))  # the target is copied at step 16
     assert _same(state.learner.target_params, state.learner.params)
     copied = state.learner.params
     state, _ = chunk(state, jnp.int32(16))
@@ -65,11 +67,12 @@ def test_target_network_changes_only_at_its_period(trainer, chunk):
 
 
 def test_no_update_before_learning_starts(trainer, chunk):
-    config = CONFIG.replace(train=dataclasses.replace(CONFIG.train, learning_starts=24))
-    late = make_train(config)
-    state = jax.jit(late.init)(jax.random.PRNGKey(0))
-    after, _ = jax.jit(late.run_chunk)(state, jnp.int32(0))
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    after = state
+    for t0 in (0, 4):  # steps 0..7, learning starts at 12
+        after, _ = chunk(after, jnp.int32(t0))
     assert _same(after.learner.params, state.learner.params)
+    assert _same(after.learner.opt_state, state.learner.opt_state)
     assert int(after.replay.size) == 8
 
 
@@ -92,7 +95,7 @@ def test_vmapped_seeds_equal_separate_runs(trainer, chunk, vmapped_train):
     keys = seed_keys(3, 2)
     both, _ = vmapped_train(keys)
     for i in range(2):
-        alone = trainer.init(keys[i])
+        alone = jax.jit(trainer.init)(keys[i])
         for c in range(trainer.num_chunks):
             alone, _ = chunk(alone, jnp.int32(c * CONFIG.train.chunk_steps))
         for x, y in zip(
@@ -111,13 +114,13 @@ def test_replay_keeps_every_objective_reward(trainer, chunk):
     state = jax.jit(trainer.init)(jax.random.PRNGKey(1))
     state = state.replace(
         env_state=jax.tree.map(lambda x: x[None], env_state),
-        obs=render_observation(env_state)[None],
+        obs=jax.jit(render_observation)(env_state)[None],
     )
     state, metrics = chunk(state, jnp.int32(0))
     assert state.replay.data.reward.shape == (32, 3)
-    assert int(state.replay.size) == 8
-    assert metrics.episode_return.shape == (8, 1, 3)
-    stored = np.asarray(state.replay.data.reward[:8])
+    assert int(state.replay.size) == 4
+    assert metrics.episode_return.shape == (4, 1, 3)
+    stored = np.asarray(state.replay.data.reward[:4])
     np.testing.assert_allclose(stored[0], [-1.0, 0.0, 0.05], atol=1e-6)
     # Stored plain (uncoupled) and in order: they add up to the episode's running returns.
     assert not np.any(metrics.done)

@@ -17,7 +17,7 @@ CONFIG = Config.smoke()
 
 def fake_run():
     net = make_network(CONFIG.network)
-    params = jax.vmap(net.init)(jax.random.split(jax.random.key(2), 2))
+    params = jax.jit(jax.vmap(net.init))(jax.random.split(jax.random.key(2), 2))
     return Run(Path("x"), CONFIG, (0, 1), params, "best")
 
 

@@ -170,11 +170,12 @@ def _worker_env(cores: frozenset[int]) -> dict[str, str]:
         env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = str(
             jax.config.jax_persistent_cache_min_entry_size_bytes
         )
+        env["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(jax.config.jax_compilation_cache_max_size)
     return env
 
 
-# The process pins itself before it imports modqn (whose import starts JAX's CPU backend, which
-# sizes its thread pool to the cores the process may use at that moment). It also takes SIGINT
+# The process pins itself before it imports modqn (JAX's CPU backend, once started, keeps the
+# thread pool it sized to the cores the process could use then). It also takes SIGINT
 # as KeyboardInterrupt even where the caller ignores SIGINT (a background job of a shell): that
 # is how a worker is stopped cleanly.
 _PINNED_BOOT = (

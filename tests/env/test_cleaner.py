@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from modqn.env import Cleaner, make_state, render_observation
+from modqn.env.cleaner import reset_slots
 from modqn.env.constants import NUM_DIRT
 
 ENV = Cleaner()
@@ -13,6 +14,7 @@ PARAMS = ENV.default_params
 T = 10
 _reset = jax.jit(ENV.reset)
 _step = jax.jit(ENV.step)
+_render = jax.jit(render_observation)
 # Every auto-reset step of this file goes through one compiled program: traced once.
 _auto = jax.jit(chex.assert_max_traces(ENV.step_auto_reset, n=1))
 
@@ -52,7 +54,7 @@ def test_api_shapes_and_dtypes():
     assert terminated.shape == () and terminated.dtype == jnp.bool_
     assert truncated.shape == () and truncated.dtype == jnp.bool_
     assert info["collected"].shape == (NUM_DIRT,)
-    np.testing.assert_array_equal(obs, render_observation(state))
+    np.testing.assert_array_equal(obs, _render(state))
 
 
 def test_jit_and_no_jit_agree():
@@ -104,7 +106,7 @@ def test_auto_reset_starts_a_fresh_episode_and_keeps_the_terminal_facts():
     assert int(new.time) == 0 and float(new.energy) == 1.0 and float(new.agent_angle) == 0.0
     assert int(info["final_state"].time) == 5
     np.testing.assert_allclose(info["final_state"].agent_pos, [0.1, 0.0], atol=1e-6)
-    np.testing.assert_array_equal(obs, render_observation(new))
+    np.testing.assert_array_equal(obs, _render(new))
     assert not np.array_equal(new.dirt, dirt)
     # Not done: identical to step.
     state = make_state([], [], dirt, [0.0, 0.0], time=1)
@@ -126,14 +128,16 @@ def test_step_does_not_reset():
 
 def test_batch_auto_reset_equals_vmapped_auto_reset():
     """Many episodes ending in the same step (more than one pass of reset slots)."""
-    batch = 300  # two reset slots per pass
+    batch = 12  # one reset slot per pass (reset_slots), three episodes ending at once
     keys = jax.random.split(jax.random.key(3), batch)
-    _, states = jax.vmap(ENV.reset, in_axes=(0, None))(keys, PARAMS)
-    states = states.replace(energy=jnp.linspace(1e-3, 0.01, batch).astype(jnp.float32))
+    _, states = jax.jit(jax.vmap(ENV.reset, in_axes=(0, None)))(keys, PARAMS)
+    energy = jnp.tile(jnp.array([0.001, 0.003, 0.005, 0.008], jnp.float32), 3)
+    states = states.replace(energy=energy)
+    assert reset_slots(batch) == 1
     per_env = jax.jit(jax.vmap(ENV.step_auto_reset, in_axes=(0, 0, 0, None)))
     batched = jax.jit(ENV.step_batch_auto_reset)
     a, b = states, states
-    ended = 0
+    ended, together = 0, 0
     for t in range(12):
         step_keys = jax.random.split(jax.random.key(100 + t), batch)
         actions = jnp.full((batch,), t % 3, jnp.int32)
@@ -141,6 +145,7 @@ def test_batch_auto_reset_equals_vmapped_auto_reset():
         out_b = batched(step_keys, b, actions, PARAMS)
         a, b = out_a[1], out_b[1]
         ended += int(out_a[3].sum())
+        together = max(together, int(out_a[3].sum()))
         for x, y in zip(jax.tree.leaves(out_a), jax.tree.leaves(out_b), strict=True):
             np.testing.assert_array_equal(x, y)
-    assert ended >= batch // 2
+    assert ended >= batch // 2 and together >= 2

@@ -272,17 +272,19 @@ def _check_invariants(states, facts, start):
     assert set(np.unique(reward[:, 0])) <= {-1.0, 0.0}
     assert np.all(reward[:, 1] >= 0) and np.all(reward[:, 1] == np.round(reward[:, 1]))
     assert np.all((reward[:, 2] >= -1) & (reward[:, 2] <= 0.1 + 1e-7))
-    distance = jax.vmap(rect_distance, in_axes=(0, None))(states.agent_pos, start.solids)[0]
+    distance = _distances(states.agent_pos, start.solids)[0]
     gap = np.where(np.asarray(start.solid_mask), np.asarray(distance), np.inf).min(axis=1)
     assert gap.min() >= 0.5 - 1e-4
     assert np.all(np.abs(np.asarray(states.agent_pos)) <= 7.0 + 1e-4)
-    assert not np.any(
-        np.asarray(
-            jax.vmap(inside_any, in_axes=(0, None, None))(
-                states.dirt, start.solids, start.solid_mask
-            )
-        )
-    )
+    assert not np.any(np.asarray(_inside(states.dirt, start.solids, start.solid_mask)))
+
+
+# Jitted: one compile each, where eager calls would compile every operation on its own.
+_distances = jax.jit(jax.vmap(rect_distance, in_axes=(0, None)))
+_inside = jax.jit(jax.vmap(inside_any, in_axes=(0, None, None)))
+_reset = jax.jit(reset_state)
+_choice = jax.jit(lambda key, p: jax.random.choice(key, 3, (200,), p=p))
+_split3 = jax.jit(lambda seed: jax.random.split(jax.random.key(seed), 3))
 
 
 @settings(max_examples=12, deadline=None)
@@ -293,11 +295,11 @@ def _check_invariants(states, facts, start):
 )
 def test_random_rollouts_keep_the_invariants(seed, crowded, bias):
     params = EnvParams(min_obstacles=5) if crowded else PARAMS
-    key_layout, key_actions, key_steps = jax.random.split(jax.random.key(seed), 3)
-    start = reset_state(key_layout, params)
+    key_layout, key_actions, key_steps = _split3(seed)
+    start = _reset(key_layout, params)
     probabilities = (
         jnp.array([bias, 1.0 - 2 * bias, bias]) if bias < 0.5 else jnp.array([0.1, 0.8, 0.1])
     )
-    actions = jax.random.choice(key_actions, 3, (200,), p=probabilities)
+    actions = _choice(key_actions, probabilities)
     _, (states, facts) = _rollout_200(key_steps, start, actions, params)
     _check_invariants(states, facts, start)

@@ -315,7 +315,7 @@ def test_same_numbers_as_the_jax_core_driven_with_the_same_keys():
                 if t == 60:
                     obs, _ = env.reset(options={"state": charger_state()})
                     state = charger_state()
-                    obs_ref = render_observation(state)
+                    obs_ref = jax.jit(render_observation)(state)
                 else:
                     obs, _ = env.reset(seed=11) if t == 0 else env.reset()
                     key, subkey = jax.random.split(key)

@@ -91,7 +91,8 @@ def test_free_points_only_replace_the_points_to_do():
     mask = jnp.ones(5, bool)
     old = jnp.zeros((NUM_DIRT, 2))
     todo = jnp.arange(NUM_DIRT) % 3 == 0
-    new = sample_free_points(jax.random.key(0), solids, mask, old, todo, jnp.float32(7.0), 16)
+    sample = jax.jit(sample_free_points, static_argnums=6)
+    new = sample(jax.random.key(0), solids, mask, old, todo, jnp.float32(7.0), 16)
     np.testing.assert_array_equal(new[~todo], old[~todo])
     assert not np.any(inside_any(new[todo], solids, mask))
     assert len({tuple(p) for p in np.asarray(new[todo])}) == int(todo.sum())

@@ -1,5 +1,6 @@
 """The egocentric camera: hand-built views, gray levels, orientation, drawing order."""
 
+import functools
 import math
 
 import jax
@@ -162,6 +163,7 @@ def test_shapes_at_the_far_edge_and_sides_are_drawn():
     assert np.any(image[40:49, 49] == 0)
 
 
+@functools.partial(jax.jit, static_argnums=1)  # one compile, not one per eager operation
 def _random_states(seed, n):
     keys = jax.random.split(jax.random.key(seed), n)
     states = jax.vmap(reset_state, in_axes=(0, None))(keys, EnvParams())
