@@ -18,10 +18,11 @@ from modqn.scalarization import q_sigma
 CONFIG = Config.smoke()
 NET = make_network(CONFIG.network)
 PARAMS = jax.jit(jax.vmap(NET.init))(jax.random.split(jax.random.key(3), 2))  # [S = 2, ...]
+_apply = jax.jit(NET.apply)
 
 
 def reference_action(params, obs, w, use_dv=True):
-    out = jax.jit(NET.apply)(params, jnp.asarray(obs)[None])
+    out = _apply(params, jnp.asarray(obs)[None])
     d = out.scaled_decision_value[:, 0] if use_dv else jnp.ones(3)
     return int(jnp.argmax(q_sigma(out.q[:, 0], d, jnp.asarray(w, jnp.float32), jnp.zeros(3))))
 

@@ -34,6 +34,11 @@ def trainer():
 
 
 @pytest.fixture(scope="module")
+def init(trainer):
+    return jax.jit(trainer.init)
+
+
+@pytest.fixture(scope="module")
 def chunk(trainer):
     return jax.jit(trainer.run_chunk)
 
@@ -49,8 +54,8 @@ def test_epsilon_schedule():
     assert float(linear_epsilon(CONFIG, jnp.int32(10_000))) == pytest.approx(0.1)
 
 
-def test_target_network_changes_only_at_its_period(trainer, chunk):
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+def test_target_network_changes_only_at_its_period(init, chunk):
+    state = init(jax.random.PRNGKey(0))
     initial = state.learner.params
     assert _same(state.learner.target_params, initial)
     for t0 in (0, 4):
@@ -66,8 +71,8 @@ def test_target_network_changes_only_at_its_period(trainer, chunk):
     assert not _same(state.learner.params, copied)
 
 
-def test_no_update_before_learning_starts(trainer, chunk):
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+def test_no_update_before_learning_starts(init, chunk):
+    state = init(jax.random.PRNGKey(0))
     after = state
     for t0 in (0, 4):  # steps 0..7, learning starts at 12
         after, _ = chunk(after, jnp.int32(t0))
@@ -91,11 +96,11 @@ def test_same_seed_same_params_different_seeds_differ(trainer, vmapped_train):
     assert metrics.done.shape == (2, trainer.num_chunks, trainer.iterations_per_chunk, 1)
 
 
-def test_vmapped_seeds_equal_separate_runs(trainer, chunk, vmapped_train):
+def test_vmapped_seeds_equal_separate_runs(trainer, init, chunk, vmapped_train):
     keys = seed_keys(3, 2)
     both, _ = vmapped_train(keys)
     for i in range(2):
-        alone = jax.jit(trainer.init)(keys[i])
+        alone = init(keys[i])
         for c in range(trainer.num_chunks):
             alone, _ = chunk(alone, jnp.int32(c * CONFIG.train.chunk_steps))
         for x, y in zip(
@@ -106,21 +111,23 @@ def test_vmapped_seeds_equal_separate_runs(trainer, chunk, vmapped_train):
             np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)  # batched kernels
 
 
-def test_replay_keeps_every_objective_reward(trainer, chunk):
+def test_replay_keeps_every_objective_reward(init, chunk):
     # Facing the right wall (every action keeps the contact) on a charger, energy 0.5: the
     # first transition's rewards are (ca, fc, rg) = (-1, 0, (1 - 0.5) * 0.1).
     far_dirt = np.full((NUM_DIRT, 2), -6.5)
     env_state = make_state([], [[6, 0, 1, 1]], far_dirt, [7.5 - REST_DISTANCE, 0.0], 0.0, 0.5)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(1))
+    state = init(jax.random.PRNGKey(1))
     state = state.replace(
         env_state=jax.tree.map(lambda x: x[None], env_state),
         obs=jax.jit(render_observation)(env_state)[None],
     )
-    state, metrics = chunk(state, jnp.int32(0))
+    state, first = chunk(state, jnp.int32(0))
+    state, second = chunk(state, jnp.int32(4))
+    metrics = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), first, second)
     assert state.replay.data.reward.shape == (32, 3)
-    assert int(state.replay.size) == 4
-    assert metrics.episode_return.shape == (4, 1, 3)
-    stored = np.asarray(state.replay.data.reward[:4])
+    assert int(state.replay.size) == 8
+    assert metrics.episode_return.shape == (8, 1, 3)
+    stored = np.asarray(state.replay.data.reward[:8])
     np.testing.assert_allclose(stored[0], [-1.0, 0.0, 0.05], atol=1e-6)
     # Stored plain (uncoupled) and in order: they add up to the episode's running returns.
     assert not np.any(metrics.done)

@@ -16,7 +16,13 @@ from modqn.env.layout import inside_any
 PARAMS = EnvParams()
 FAR_DIRT = np.full((NUM_DIRT, 2), -6.5)
 WALL_X = 7.5
+# Jitted: one compile each, where eager calls would compile every operation on its own.
 _step = jax.jit(transition)
+_reset = jax.jit(reset_state)
+_distances = jax.jit(jax.vmap(rect_distance, in_axes=(0, None)))
+_inside = jax.jit(jax.vmap(inside_any, in_axes=(0, None, None)))
+_choice = jax.jit(lambda key, p: jax.random.choice(key, 3, (200,), p=p))
+_split3 = jax.jit(lambda seed: jax.random.split(jax.random.key(seed), 3))
 
 
 def _rollout_fn(num_steps):
@@ -277,14 +283,6 @@ def _check_invariants(states, facts, start):
     assert gap.min() >= 0.5 - 1e-4
     assert np.all(np.abs(np.asarray(states.agent_pos)) <= 7.0 + 1e-4)
     assert not np.any(np.asarray(_inside(states.dirt, start.solids, start.solid_mask)))
-
-
-# Jitted: one compile each, where eager calls would compile every operation on its own.
-_distances = jax.jit(jax.vmap(rect_distance, in_axes=(0, None)))
-_inside = jax.jit(jax.vmap(inside_any, in_axes=(0, None, None)))
-_reset = jax.jit(reset_state)
-_choice = jax.jit(lambda key, p: jax.random.choice(key, 3, (200,), p=p))
-_split3 = jax.jit(lambda seed: jax.random.split(jax.random.key(seed), 3))
 
 
 @settings(max_examples=12, deadline=None)
