@@ -86,7 +86,7 @@ def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path, mo
 
 
 def _damage(run, step):
-    for f in (run / "checkpoints" / str(step) / "state").rglob("*"):
+    for f in (run / "checkpoints" / str(step) / "packed_state").rglob("*"):
         if f.is_file():
             f.write_bytes(b"garbage")
 
@@ -105,7 +105,7 @@ def test_damaged_checkpoint_falls_back_to_the_previous_one(full_run, tmp_path, m
     damaged = [str(w.message) for w in caught if "is damaged" in str(w.message)]
     assert len(damaged) == 1 and f"checkpoints/{latest}" in damaged[0]
     assert starts == [latest - CONFIG.train.chunk_steps]  # resumed from the previous one
-    assert (run / "set_aside" / "checkpoints" / str(latest) / "state").is_dir()  # kept aside
+    assert (run / "set_aside" / "checkpoints" / str(latest) / "packed_state").is_dir()  # kept aside
     assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
     for step in _checkpoint_steps(run):

@@ -13,6 +13,11 @@ A run folder holds:
 Orbax writes each checkpoint into a temporary folder and renames it when complete, so an
 interrupted save never touches the previous checkpoint; a checkpoint that fails to restore is
 reported by path and the previous one is used instead.
+
+Trees are saved packed: one flat array per dtype (`pack_tree`), since Orbax's cost is per
+array (about 3 ms each here) and a training state has some 240 of them. Checkpoints written
+before packing (items `state` and `params` instead of `packed_state` and `packed_params`)
+still restore.
 """
 
 from __future__ import annotations
@@ -21,11 +26,13 @@ import json
 import logging
 import os
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 from modqn.config import Config, ConfigError, check_objectives
@@ -118,6 +125,77 @@ def _abstract(tree):
     return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
 
 
+def _is_key(leaf) -> bool:
+    return jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)
+
+
+def _host_leaves(tree) -> list[np.ndarray]:
+    """The leaves as host arrays; typed PRNG keys by their key data."""
+    return [np.asarray(jax.random.key_data(x) if _is_key(x) else x) for x in jax.tree.leaves(tree)]
+
+
+def _leaf_specs(like) -> list[tuple[tuple[int, ...], np.dtype]]:
+    """(shape, dtype) of each leaf as `pack_tree` stores it: typed keys as their key data."""
+    specs = []
+    for leaf in jax.tree.leaves(like):
+        stored = jax.eval_shape(jax.random.key_data, leaf) if _is_key(leaf) else leaf
+        specs.append((tuple(stored.shape), np.dtype(stored.dtype)))
+    return specs
+
+
+def pack_tree(tree) -> dict[str, np.ndarray]:
+    """Every leaf of `tree`, flattened and concatenated in pytree order, one array per dtype
+    (named by the dtype, in order of first appearance). Bit for bit: `unpack_tree` undoes it."""
+    groups: dict[str, list[np.ndarray]] = {}
+    for leaf in _host_leaves(tree):
+        groups.setdefault(leaf.dtype.name, []).append(leaf.reshape(-1))
+    return {name: np.concatenate(parts) for name, parts in groups.items()}
+
+
+def _packed_like(like) -> dict[str, jax.ShapeDtypeStruct]:
+    sizes: dict[str, tuple[int, np.dtype]] = {}
+    for shape, dtype in _leaf_specs(like):
+        count, _ = sizes.get(dtype.name, (0, dtype))
+        sizes[dtype.name] = (count + int(np.prod(shape, dtype=np.int64)), dtype)
+    return {name: jax.ShapeDtypeStruct((n,), dtype) for name, (n, dtype) in sizes.items()}
+
+
+def unpack_tree(packed: Mapping[str, Any], like, device=None):
+    """The tree `pack_tree` packed, with the structure, shapes and dtypes of `like` (arrays or
+    shape-dtype structs; typed PRNG keys must be arrays, whose implementation is reused), on
+    `device` (default: JAX's default device), committed to it."""
+    host = {name: np.asarray(array) for name, array in packed.items()}
+    expected = {name: struct.shape[0] for name, struct in _packed_like(like).items()}
+    if _sizes(host) != expected:
+        raise ValueError(f"packed arrays of sizes {_sizes(host)}, expected {expected}")
+    starts = dict.fromkeys(host, 0)
+    leaves, treedef = jax.tree.flatten(like)
+    out = []
+    for shape, dtype in _leaf_specs(like):
+        n, start = int(np.prod(shape, dtype=np.int64)), starts[dtype.name]
+        starts[dtype.name] = start + n
+        out.append(host[dtype.name][start : start + n].reshape(shape))
+    device = jax.devices()[0] if device is None else device
+    out = jax.device_put(out, device)
+    out = [
+        jax.random.wrap_key_data(x, impl=jax.random.key_impl(leaf)) if _is_key(leaf) else x
+        for x, leaf in zip(out, leaves, strict=True)
+    ]
+    return jax.tree.unflatten(treedef, out)
+
+
+def _sizes(host: Mapping[str, np.ndarray]) -> dict[str, int]:
+    return {name: len(array) for name, array in host.items()}
+
+
+def _device_of(like):
+    """The device of the first array leaf of `like`, or None (shape-dtype structs only)."""
+    for leaf in jax.tree.leaves(like):
+        if isinstance(leaf, jax.Array):
+            return next(iter(leaf.devices()))
+    return None
+
+
 class CheckpointStore:
     """Periodic and best checkpoints of one run folder."""
 
@@ -135,19 +213,42 @@ class CheckpointStore:
         self.best.save(
             step,
             args=ocp.args.Composite(
-                params=ocp.args.StandardSave(best_params), meta=ocp.args.JsonSave(meta)
+                packed_params=ocp.args.StandardSave(pack_tree(best_params)),
+                meta=ocp.args.JsonSave(meta),
             ),
             force=True,
         )
         self.periodic.save(
             step,
             args=ocp.args.Composite(
-                state=ocp.args.StandardSave(state),
-                params=ocp.args.StandardSave(params),
+                packed_state=ocp.args.StandardSave(pack_tree(state)),
+                packed_params=ocp.args.StandardSave(pack_tree(params)),
                 meta=ocp.args.JsonSave(meta),
             ),
             force=True,
         )
+
+    def _restore(self, manager, step: int, trees: dict[str, Any], meta: bool = False) -> dict:
+        """The items `trees` names ({'state' or 'params': a tree like it}) of checkpoint
+        `step`, packed or (checkpoints written before packing) not; with `meta`, its meta."""
+        folder = Path(manager.directory) / str(step)
+        unpacked = {name: (folder / name).exists() for name in trees}
+        args = {
+            (name if unpacked[name] else f"packed_{name}"): ocp.args.StandardRestore(
+                _abstract(like) if unpacked[name] else _packed_like(like)
+            )
+            for name, like in trees.items()
+        }
+        if meta:
+            args["meta"] = ocp.args.JsonRestore()
+        restored = manager.restore(step, args=ocp.args.Composite(**args))
+        out = {
+            name: restored[name]
+            if unpacked[name]
+            else unpack_tree(restored[f"packed_{name}"], like, _device_of(like))
+            for name, like in trees.items()
+        }
+        return out | ({"meta": dict(restored["meta"])} if meta else {})
 
     def steps(self) -> list[int]:
         return sorted(self.periodic.all_steps())
@@ -165,22 +266,11 @@ class CheckpointStore:
         steps = self.steps()
         for step in reversed(steps):
             try:
-                restored = self.periodic.restore(
-                    step,
-                    args=ocp.args.Composite(
-                        state=ocp.args.StandardRestore(_abstract(state_like)),
-                        meta=ocp.args.JsonRestore(),
-                    ),
-                )
-                meta = dict(restored.meta)
+                restored = self._restore(self.periodic, step, {"state": state_like}, meta=True)
+                meta = restored["meta"]
                 best = self._restore_best(step, params_like)
                 if best is None:
-                    best = self.periodic.restore(
-                        step,
-                        args=ocp.args.Composite(
-                            params=ocp.args.StandardRestore(_abstract(params_like))
-                        ),
-                    ).params
+                    best = self._restore(self.periodic, step, {"params": params_like})["params"]
                     meta["best_score"] = [-float("inf")] * len(meta["best_score"])
                     warnings.warn(
                         f"{self.run_dir / 'best'} has no best params up to step {step}; the "
@@ -196,7 +286,7 @@ class CheckpointStore:
                 continue
             if not self.read_only:
                 self._set_aside_after(step)
-            return step, restored.state, best, meta
+            return step, restored["state"], best, meta
         if steps:
             raise RunError(
                 f"{self.run_dir / 'checkpoints'}: every checkpoint is damaged ({steps}); "
@@ -232,11 +322,7 @@ class CheckpointStore:
         best_steps = [s for s in self.best.all_steps() if s <= step]
         if not best_steps:
             return None
-        restored = self.best.restore(
-            max(best_steps),
-            args=ocp.args.Composite(params=ocp.args.StandardRestore(_abstract(params_like))),
-        )
-        return restored.params
+        return self._restore(self.best, max(best_steps), {"params": params_like})["params"]
 
     def restore_params(self, which: Literal["best", "last"], params_like):
         """The best or the newest params, falling back past damaged checkpoints."""
@@ -247,12 +333,7 @@ class CheckpointStore:
             raise RunError(f"{folder}: no checkpoint yet (has the run saved anything?)")
         for step in reversed(steps):
             try:
-                restored = manager.restore(
-                    step,
-                    args=ocp.args.Composite(
-                        params=ocp.args.StandardRestore(_abstract(params_like))
-                    ),
-                )
+                params = self._restore(manager, step, {"params": params_like})["params"]
             except Exception as error:  # noqa: BLE001
                 warnings.warn(
                     f"checkpoint {folder / str(step)} is damaged ({type(error).__name__}: "
@@ -260,7 +341,7 @@ class CheckpointStore:
                     stacklevel=2,
                 )
                 continue
-            return step, restored.params
+            return step, params
         raise RunError(f"{folder}: every checkpoint is damaged")
 
     def close(self) -> None:

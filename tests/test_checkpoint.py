@@ -1,0 +1,82 @@
+"""Packed checkpoints: bit-exact round trips, and checkpoints written before packing."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+import pytest
+
+from modqn.checkpoint import CheckpointStore, pack_tree, unpack_tree
+
+
+def _tree():
+    return {
+        "w": [jnp.arange(6, dtype=jnp.float32).reshape(2, 3), jnp.array([np.nan, -0.0, np.inf])],
+        "count": jnp.array([3, -1], jnp.int32),
+        "done": jnp.array([[True, False]]),
+        "obs": jnp.arange(10, dtype=jnp.uint8),
+        "key": jax.random.split(jax.random.key(7), 2),
+        "scalar": jnp.float32(2.5),
+    }
+
+
+def _assert_bits_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        bits = [np.asarray(v).reshape(-1).view(np.uint8) for v in (x, y)]
+        np.testing.assert_array_equal(*bits)  # NaNs and signed zeros too
+
+
+def test_pack_is_one_array_per_dtype_and_unpack_is_bit_exact():
+    tree = _tree()
+    packed = pack_tree(tree)
+    # In pytree order (dict keys sorted), each dtype named where it first appears.
+    assert list(packed) == ["int32", "bool", "uint32", "uint8", "float32"]
+    np.testing.assert_array_equal(packed["float32"][:7], [2.5, 0, 1, 2, 3, 4, 5])
+    assert len(packed["float32"]) == 1 + 6 + 3 and len(packed["uint32"]) == 4  # keys: 2 words
+    back = unpack_tree(packed, tree)
+    _assert_bits_equal(back, tree)
+    assert jax.random.key_impl(back["key"]) == jax.random.key_impl(tree["key"])
+    assert all(leaf.committed for leaf in jax.tree.leaves(back))  # as restored arrays are
+    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree["w"])
+    _assert_bits_equal(unpack_tree(pack_tree(tree["w"]), like), tree["w"])
+
+
+def test_unpack_refuses_arrays_of_another_tree():
+    tree = _tree()
+    packed = pack_tree(tree)
+    packed["float32"] = packed["float32"][:-1]
+    with pytest.raises(ValueError, match="packed arrays"):
+        unpack_tree(packed, tree)
+
+
+def test_checkpoints_written_before_packing_still_restore(tmp_path):
+    tree = _tree()
+    state, params = tree, tree["w"]
+    meta = {"step": 5, "best_score": [1.0], "episodes": [2]}
+    for folder, items in (("checkpoints", ("state", "params")), ("best", ("params",))):
+        manager = ocp.CheckpointManager((tmp_path / folder).absolute())
+        trees = {"state": state, "params": params}
+        args = {name: ocp.args.StandardSave(trees[name]) for name in items}
+        manager.save(5, args=ocp.args.Composite(**args, meta=ocp.args.JsonSave(meta)))
+        manager.close()
+    store = CheckpointStore(tmp_path, read_only=True)
+    step, restored_state, best, restored_meta = store.restore_latest(state, params)
+    assert step == 5 and restored_meta == meta
+    _assert_bits_equal(restored_state, state)
+    _assert_bits_equal(best, params)
+    _assert_bits_equal(store.restore_params("last", params)[1], params)
+    store.close()
+
+    # ... and packed ones, written now, restore the same.
+    store = CheckpointStore(tmp_path / "new")
+    store.save(5, state, params, params, meta)
+    assert (tmp_path / "new" / "checkpoints" / "5" / "packed_state").is_dir()
+    step, restored_state, best, restored_meta = store.restore_latest(state, params)
+    assert step == 5 and restored_meta == meta
+    _assert_bits_equal(restored_state, state)
+    _assert_bits_equal(best, params)
+    store.close()
