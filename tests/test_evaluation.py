@@ -18,7 +18,9 @@ from modqn.networks import make_network
 
 CONFIG = Config.smoke()
 NET = make_network(CONFIG.network)
-EPISODES, STEPS, SEED = 3, 25, 7
+# The smoke preset's evaluation length, and the reproduction test's episodes: the random
+# baseline and the (1, 1, 1) trace compile once for both files.
+EPISODES, STEPS, SEED = 2, CONFIG.eval.max_steps, 7
 SETS = [(1.0, 1.0, 1.0), (1.0, 0.0, 1.0)]
 
 
@@ -79,12 +81,12 @@ def test_trace_matches_the_batched_evaluation(models, two_sets):
         jax.tree.map(lambda x: x[1], a),
         CONFIG.network,
         SETS[0],
-        episode=2,
+        episode=1,
         eval_seed=SEED,
         max_steps=STEPS,
     )
     assert trace.observations.shape == (STEPS, 50, 50, 1)
-    np.testing.assert_allclose(trace.rewards.sum(0), two_sets.returns[0, 1, 0, 2], atol=1e-5)
+    np.testing.assert_allclose(trace.rewards.sum(0), two_sets.returns[0, 1, 0, 1], atol=1e-5)
 
 
 def test_priority_set_order_and_run_order_do_not_matter(models, two_sets):

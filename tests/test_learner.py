@@ -27,7 +27,7 @@ CONFIG = Config(
 )
 
 
-def _batch(seed, batch=8):
+def _batch(seed, batch=CONFIG.train.batch_size):
     rng = np.random.default_rng(seed)
     return Transition(
         obs_tm1=jnp.asarray(rng.integers(0, 256, (batch, 50, 50, 1), dtype=np.uint8)),
@@ -67,7 +67,7 @@ def test_update_changes_params_not_target_and_copy():
 
 def test_jit_matches_no_jit():
     _, state, update = _setup()
-    batch = _batch(1, batch=2)
+    batch = _batch(1)  # the batch size of the other tests: the jitted update compiles once
     jitted, jitted_metrics = jax.jit(update)(state, batch)
     with jax.disable_jit():
         eager, eager_metrics = update(state, batch)
