@@ -22,6 +22,7 @@ still restore.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -350,10 +351,16 @@ class CheckpointStore:
 
 
 def abstract_params(config: Config, num_seeds: int):
-    """Shape-and-dtype tree of a run's params with a leading seed axis, without computing them."""
+    """Shape-and-dtype tree of a run's params with a leading seed axis, without computing them
+    (traced once per network config and number of seeds; each call gets its own containers)."""
+    return jax.tree.map(lambda leaf: leaf, _abstract_params(config.network, num_seeds))
+
+
+@functools.lru_cache(maxsize=32)
+def _abstract_params(network_config, num_seeds: int):
     from modqn.networks import make_network
 
-    network = make_network(config.network)
+    network = make_network(network_config)
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     return jax.eval_shape(jax.vmap(network.init), keys)
 
