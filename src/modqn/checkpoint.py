@@ -153,11 +153,17 @@ def pack_tree(tree) -> dict[str, np.ndarray]:
     return {name: np.concatenate(parts) for name, parts in groups.items()}
 
 
-def _packed_like(like) -> dict[str, jax.ShapeDtypeStruct]:
+def _packed_sizes(specs) -> dict[str, tuple[int, np.dtype]]:
+    """{dtype name: (elements, dtype)} of the arrays `pack_tree` makes from leaves `specs`."""
     sizes: dict[str, tuple[int, np.dtype]] = {}
-    for shape, dtype in _leaf_specs(like):
+    for shape, dtype in specs:
         count, _ = sizes.get(dtype.name, (0, dtype))
         sizes[dtype.name] = (count + int(np.prod(shape, dtype=np.int64)), dtype)
+    return sizes
+
+
+def _packed_like(like) -> dict[str, jax.ShapeDtypeStruct]:
+    sizes = _packed_sizes(_leaf_specs(like))
     return {name: jax.ShapeDtypeStruct((n,), dtype) for name, (n, dtype) in sizes.items()}
 
 
@@ -166,13 +172,14 @@ def unpack_tree(packed: Mapping[str, Any], like, device=None):
     shape-dtype structs; typed PRNG keys must be arrays, whose implementation is reused), on
     `device` (default: JAX's default device), committed to it."""
     host = {name: np.asarray(array) for name, array in packed.items()}
-    expected = {name: struct.shape[0] for name, struct in _packed_like(like).items()}
+    specs = _leaf_specs(like)
+    expected = {name: n for name, (n, _) in _packed_sizes(specs).items()}
     if _sizes(host) != expected:
         raise ValueError(f"packed arrays of sizes {_sizes(host)}, expected {expected}")
     starts = dict.fromkeys(host, 0)
     leaves, treedef = jax.tree.flatten(like)
     out = []
-    for shape, dtype in _leaf_specs(like):
+    for shape, dtype in specs:
         n, start = int(np.prod(shape, dtype=np.int64)), starts[dtype.name]
         starts[dtype.name] = start + n
         out.append(host[dtype.name][start : start + n].reshape(shape))
