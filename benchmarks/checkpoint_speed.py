@@ -22,7 +22,10 @@ from modqn.train import seed_keys
 
 
 def _per_array_save(manager, step, state, params, meta) -> None:
-    """The layout before packing: every leaf an Orbax array of its own."""
+    """What `CheckpointStore.save` wrote before packing, every leaf an Orbax array of its own:
+    the best params (here `params`) apart, then the state and params."""
+    best = ocp.args.Composite(params=ocp.args.StandardSave(params), meta=ocp.args.JsonSave(meta))
+    manager.save(step + 10_000, args=best, force=True)
     manager.save(
         step,
         args=ocp.args.Composite(
@@ -61,13 +64,6 @@ def main() -> None:
         packed_s.append(time.perf_counter() - t)
         t = time.perf_counter()
         _per_array_save(per_array, step, state, params, meta)
-        per_array.save(
-            step + 10_000,
-            args=ocp.args.Composite(
-                params=ocp.args.StandardSave(params), meta=ocp.args.JsonSave(meta)
-            ),
-            force=True,
-        )
         per_array_s.append(time.perf_counter() - t)
         t = time.perf_counter()
         jax.block_until_ready(store.restore_latest(state, params)[1])
