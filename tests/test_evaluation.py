@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from modqn.config import Config, ConfigError
+from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError
 from modqn.env import Cleaner
 from modqn.evaluation import (
     _evaluate_jit,
@@ -18,10 +18,11 @@ from modqn.networks import make_network
 
 CONFIG = Config.smoke()
 NET = make_network(CONFIG.network)
-# The smoke preset's evaluation length, and the reproduction test's episodes: the random
-# baseline and the (1, 1, 1) trace compile once for both files.
+# The reproduction test's programs: the smoke preset's evaluation length, its episodes and
+# the paper's priority sets, (1, 1, 1) first and (1, 0, 0) second. The batched evaluation,
+# the (1, 0, 0) one, the random baseline and the (1, 1, 1) trace compile once for both files.
 EPISODES, STEPS, SEED = 2, CONFIG.eval.max_steps, 7
-SETS = [(1.0, 1.0, 1.0), (1.0, 0.0, 1.0)]
+SETS = PAPER_PRIORITY_SETS
 
 
 def seeds_params(key: int, seeds: int = 2):
@@ -40,8 +41,8 @@ def two_sets(models):
 
 
 def test_shapes_and_bounds(two_sets):
-    assert two_sets.returns.shape == (2, 2, 2, EPISODES, 3)
-    assert two_sets.lengths.shape == (2, 2, 2, EPISODES)
+    assert two_sets.returns.shape == (2, 2, len(SETS), EPISODES, 3)
+    assert two_sets.lengths.shape == (2, 2, len(SETS), EPISODES)
     assert np.all(two_sets.lengths == STEPS)  # energy lasts 1000 steps: no episode ends early
     ca = two_sets.returns[..., 0]
     assert np.all((ca <= 0) & (ca >= -STEPS))
@@ -99,12 +100,13 @@ def test_priority_set_order_and_run_order_do_not_matter(models, two_sets):
 
 def test_zero_priority_switches_a_module_off(models, two_sets):
     a, b = models
-    # A single (static) set runs only the modules with positive weight: module 1 is not even
-    # computed, so NaN parameters in it change nothing.
+    # A single (static) set runs only the modules with positive weight: modules 1 and 2 are
+    # not even computed, so NaN parameters in them change nothing.
     static = evaluate([a], CONFIG.network, [SETS[1]], EPISODES, SEED, STEPS, [True])
     # Vmapped among other sets, the zero weight contributes exactly zero: same outcomes.
     np.testing.assert_array_equal(static.returns[0, :, 0], two_sets.returns[0, :, 1])
-    broken = swap_modules(a, {1: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), a[1])})
+    nan = lambda module: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), module)
+    broken = swap_modules(a, {1: nan(a[1]), 2: nan(a[2])})
     again = evaluate([broken], CONFIG.network, [SETS[1]], EPISODES, SEED, STEPS, [True])
     np.testing.assert_array_equal(again.returns, static.returns)
     # ...and the module's own parameters do matter when its weight is positive.
@@ -120,6 +122,11 @@ def test_compiled_once_per_shape(models):
     size = _evaluate_jit._cache_size()
     evaluate(
         [b, a], CONFIG.network, SETS[::-1], EPISODES, SEED + 3, STEPS, [False, True], mu_scale=0.02
+    )
+    assert _evaluate_jit._cache_size() == size
+    # Params committed to their device, as loaded runs' are, share the fresh params' program.
+    evaluate(
+        [jax.device_put(a, jax.devices()[0])], CONFIG.network, SETS, EPISODES, SEED, STEPS, [True]
     )
     assert _evaluate_jit._cache_size() == size
 

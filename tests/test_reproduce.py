@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from modqn.checkpoint import RunError
-from modqn.config import ConfigError
+from modqn.config import PAPER_PRIORITY_SETS, ConfigError
 from modqn.plots import read_metrics
 from modqn.reporting import Table, headline_counts
 from modqn.reproduce import reproduce
@@ -63,13 +63,14 @@ def test_reproduce_refuses_a_finished_folder_of_other_settings(reproduced):
 
 def test_evaluate_runs(reproduced, capsys):
     runs = [reproduced / "dv", reproduced / "nodv"]
-    out = evaluate_runs(runs, priorities=(0.5, 0.3, 0.2), episodes=2, json=True)
+    # (1, 0, 0): the program of tests/test_evaluation.py's single set with zero weights.
+    out = evaluate_runs(runs, priorities=(1.0, 0.0, 0.0), episodes=2, json=True)
     assert set(out["variants"]) == {"dv", "nodv"} and out["episodes"] == 2
     row = out["variants"]["dv"][0]
-    assert row["priorities"] == [0.5, 0.3, 0.2]
+    assert row["priorities"] == [1.0, 0.0, 0.0]
     assert row["total"] == pytest.approx(row["ca"] + row["fc"] + row["rg"])
     assert capsys.readouterr().out == ""
-    evaluate_runs(runs[:1], priorities=(0.5, 0.3, 0.2), episodes=2)  # same program: no compile
+    evaluate_runs(runs[:1], priorities=(1.0, 0.0, 0.0), episodes=2)  # same program: no compile
     assert "MODQN-DV" in capsys.readouterr().out
     paper_sets = evaluate_runs(runs, episodes=2, json=True)  # as in reproduce: no compile
     results = json.loads((reproduced / "results.json").read_text())
@@ -107,17 +108,14 @@ def test_module_swap_takes_the_other_runs_module(reproduced):
     assert same(swapped.params[0], dv.params[0]) and same(swapped.params[2], dv.params[2])
     with pytest.raises(ConfigError, match="unknown objective"):
         with_swapped_modules(dv, {"xx": reproduced / "nodv"})
+    # The paper's priority sets, (1, 1, 1) first: the reproduction's own program.
     out = evaluate_runs(
-        [reproduced / "dv"],
-        priorities=(1, 1, 1),
-        episodes=2,
-        json=True,
-        swaps={"fc": reproduced / "nodv"},
+        [reproduced / "dv"], episodes=2, json=True, swaps={"fc": reproduced / "nodv"}
     )
     assert out["variants"]["dv"][0]["priorities"] == [1.0, 1.0, 1.0]
     # The numbers are the explicitly swapped run's, not the run's own.
-    sets = np.array([[1.0, 1.0, 1.0]])
+    sets = np.array(PAPER_PRIORITY_SETS)
     explicit = summarise(evaluate_loaded([swapped], sets, episodes=2)[0].returns[0], sets)
     assert out["variants"]["dv"] == explicit
-    own = evaluate_runs([reproduced / "dv"], priorities=(1, 1, 1), episodes=2, json=True)
-    assert own["variants"]["dv"] != explicit
+    own = evaluate_runs([reproduced / "dv"], episodes=2, json=True)
+    assert own["variants"]["dv"][0] != explicit[0]  # fc's module plays at (1, 1, 1)

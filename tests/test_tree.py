@@ -1,10 +1,10 @@
-"""Pytree helpers: selection along the leading axis, and work skipped unless needed."""
+"""Pytree helpers: selection along the leading axis, work skipped unless needed, commitment."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.tree import skip_unless, where_leading
+from modqn.tree import committed, skip_unless, where_leading
 
 
 def _double_and_shift(carry, shift):
@@ -59,3 +59,18 @@ def test_skip_unless_under_nested_vmap():
     np.testing.assert_array_equal(out, [[100.0, 1.0], [2.0, 3.0]])
     # Still a real branch on "any element of the whole batch", not a select.
     assert "cond[" in str(jax.make_jaxpr(jax.vmap(jax.vmap(one)))(needed, values))
+
+
+def test_committed_puts_every_leaf_on_one_device_and_keeps_values():
+    tree = {"a": jnp.arange(3.0), "b": (np.ones(2, np.int32), jnp.zeros((2, 2), bool))}
+    assert not tree["a"].committed  # a fresh result: jit compiles it apart from committed ones
+    out = committed(tree)
+    leaves = jax.tree.leaves(out)
+    assert all(isinstance(x, jax.Array) and x.committed for x in leaves)
+    assert {d for x in leaves for d in x.devices()} == {jax.devices()[0]}
+    for x, y in zip(leaves, jax.tree.leaves(tree), strict=True):
+        np.testing.assert_array_equal(x, y)
+        assert x.dtype == y.dtype
+    f = jax.jit(lambda t: t["a"] + 1)
+    f(out), f(committed(out))
+    assert f._cache_size() == 1  # committed twice: one program

@@ -22,17 +22,19 @@ def fake_run():
 
 
 def test_short_gif_has_expected_frames_and_size(tmp_path):
+    # (1, 1, 1) for the smoke preset's evaluation length: the reproduction's trace program.
+    steps = CONFIG.eval.max_steps
     out = render_episode(
         fake_run(),
-        (0.5, 0.3, 0.2),
+        (1, 1, 1),
         tmp_path / "ep.gif",
         seed_index=1,
         episode=1,
-        max_steps=12,
+        max_steps=steps,
         size=100,
     )
     with Image.open(out) as gif:
-        assert gif.n_frames == 12
+        assert gif.n_frames == steps
         assert gif.size == (200, 100)  # map beside the agent's view
         gif.seek(0)
         first = np.asarray(gif.convert("RGB"))

@@ -22,7 +22,7 @@ from modqn.env import Cleaner
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES
 from modqn.networks import make_network
 from modqn.scalarization import q_sigma
-from modqn.tree import where_leading
+from modqn.tree import committed, where_leading
 
 Params = Any
 
@@ -222,7 +222,8 @@ def evaluate(
     """Greedy play of R models (each params tree with a leading [S] seed axis) on shared layouts.
 
     One priority set runs statically: its zero-weight modules' networks do not run. Several
-    sets are vmapped: a zero weight then contributes exactly 0 to q_sigma.
+    sets are vmapped: a zero weight then contributes exactly 0 to q_sigma. The params are
+    committed to their device first, so that fresh and loaded models share a compiled program.
     """
     sets = check_priority_sets(priority_sets)
     if len(use_decision_values) != len(params_by_run):
@@ -243,7 +244,7 @@ def evaluate(
             net,
             env,
             env_params,
-            params,
+            committed(params),
             jnp.asarray(sets, jnp.float32),
             reset_keys,
             step_roots,
@@ -331,7 +332,7 @@ def trace_episode(
         make_network(network_config),
         env,
         env_params,
-        params,
+        committed(params),
         jnp.asarray(p, jnp.float32),
         reset_keys[episode],
         step_roots[episode],

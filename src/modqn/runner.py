@@ -17,7 +17,7 @@ from modqn import checkpoint as ckpt
 from modqn.config import Config, ConfigError, EvalConfig, parse_module_sources
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.train import StepMetrics, make_train, seed_keys
-from modqn.tree import where_leading
+from modqn.tree import committed, where_leading
 
 PLOT_EVERY_S = 300.0
 """A running training redraws its curve after a chunk when this long has passed."""
@@ -258,12 +258,10 @@ def train_run(
     }
     tc = config.train
     init, run_chunk = compiled_trainer(config)
-    # Committed to its device (the default one, `jax.default_device` included), as restored
-    # checkpoints are: fresh and resumed runs then call the same compiled program (committed
-    # and uncommitted inputs compile separately).
-    state = init(seed_keys(seed, seeds))
+    # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
+    # the same compiled program.
+    state = committed(init(seed_keys(seed, seeds)))
     device = next(iter(jax.tree.leaves(state)[0].devices()))
-    state = jax.device_put(state, device)
     store = ckpt.CheckpointStore(out, keep=tc.keep_checkpoints)
     metrics_path = out / "metrics.csv"
     restored = store.restore_latest(state, state.learner.params) if resuming else None

@@ -18,6 +18,19 @@ def where_leading(mask: jax.Array, new, old):
     return jax.tree.map(pick, new, old)
 
 
+def committed(tree):
+    """`tree` with every leaf committed to one device: the device of its first array leaf, or
+    the default one (`jax.default_device` included).
+
+    jit compiles committed and uncommitted inputs separately (their shardings differ), so
+    fresh arrays and arrays restored from a checkpoint (committed) share a compiled program
+    only once both are committed.
+    """
+    arrays = [leaf for leaf in jax.tree.leaves(tree) if isinstance(leaf, jax.Array)]
+    device = next(iter(arrays[0].devices())) if arrays else jax.devices()[0]
+    return jax.device_put(tree, device)
+
+
 def skip_unless(needed: jax.Array, update, carry, *consts):
     """`update(carry, *consts)` where `needed`, else `carry` unchanged (same structure).
 
