@@ -3,6 +3,7 @@
 import dataclasses
 import os
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -99,14 +100,43 @@ def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, lau
         assert proc.returncode == 0
         said = [line for line in log.read_text().splitlines() if "modqn worker:" in line]
         assert said[0] == f"modqn worker: {job.out} on CPU cores {sorted(cores)}"  # its affinity
-        assert said[1].startswith("modqn worker: XLA_FLAGS=") and said[1].endswith(
-            "--xla_cpu_enable_concurrency_optimized_scheduler=false"  # one core each
-        )
-    # ... and the runs are the same as in this process (both cores, XLA's default scheduler).
+        # The caller's XLA_FLAGS (tests/conftest.py sets the scheduler flag), kept as set: the
+        # workers load this process's programs from the cache. The one-core flags: below.
+        assert said[1] == f"modqn worker: XLA_FLAGS={os.environ['XLA_FLAGS']}"
+    # ... and the runs are the same as in this process.
     for job in jobs:
         here = train_run(job.config, tmp_path / "here" / job.name, seeds=2, progress=False)
         assert (job.out / "metrics.csv").read_text() == (here / "metrics.csv").read_text()
         assert (job.out / "run.json").read_text() == (here / "run.json").read_text()
+
+
+def test_a_worker_on_one_core_gets_the_one_core_flags_and_the_same_numbers(monkeypatch):
+    # A learner update of 2 seeds vmapped (where the scheduler interleaves the seeds' work) in
+    # a pinned process with the one-core flags, against this process on all its cores.
+    from one_core_probe import update_digest
+
+    core = min(os.sched_getaffinity(0))
+    with monkeypatch.context() as patch:
+        patch.delenv("XLA_FLAGS", raising=False)  # as a user's shell: none set
+        proc = parallel.pinned_python(
+            frozenset({core}),
+            "one_core_probe",
+            "main",
+            [],
+            cwd=Path(__file__).parent,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    try:
+        here = update_digest()  # meanwhile
+        out, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    flags, digest = out.splitlines()
+    assert flags == f"XLA_FLAGS={' '.join(parallel.ONE_CORE_XLA_FLAGS)}"
+    assert digest == f"digest={here}"  # the scheduler orders the work, not its arithmetic
 
 
 def test_a_failing_worker_names_its_run_and_log_and_stops_the_others(
