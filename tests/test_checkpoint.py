@@ -1,5 +1,8 @@
 """Packed checkpoints: bit-exact round trips, and checkpoints written before packing."""
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -43,6 +46,23 @@ def test_pack_is_one_array_per_dtype_and_unpack_is_bit_exact():
     assert all(leaf.committed for leaf in jax.tree.leaves(back))  # as restored arrays are
     like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree["w"])
     _assert_bits_equal(unpack_tree(pack_tree(tree["w"]), like), tree["w"])
+
+
+def test_unpack_into_shapes_alone_honours_jax_default_device():
+    # Two CPU devices need a process of their own (the number is fixed when JAX starts).
+    code = """
+import jax, jax.numpy as jnp
+jax.config.update("jax_num_cpu_devices", 2)
+from modqn.checkpoint import pack_tree, unpack_tree
+tree = {"w": jnp.arange(4.0), "n": jnp.int32(3)}
+like = jax.eval_shape(lambda: tree)
+second = jax.devices()[1]
+with jax.default_device(second):
+    back = unpack_tree(pack_tree(tree), like)
+assert all(x.devices() == {second} and x.committed for x in jax.tree.leaves(back)), back
+assert unpack_tree(pack_tree(tree), like)["w"].devices() == {jax.devices()[0]}
+"""
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
 
 def test_unpack_refuses_arrays_of_another_tree():

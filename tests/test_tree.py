@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.tree import committed, skip_unless, where_leading
+from modqn.tree import committed, default_device, skip_unless, where_leading
 
 
 def _double_and_shift(carry, shift):
@@ -74,3 +74,12 @@ def test_committed_puts_every_leaf_on_one_device_and_keeps_values():
     f = jax.jit(lambda t: t["a"] + 1)
     f(out), f(committed(out))
     assert f._cache_size() == 1  # committed twice: one program
+
+
+def test_default_device_reads_jax_default_device():
+    assert default_device() == jax.devices()[0]
+    with jax.default_device("cpu"):  # a platform name
+        assert default_device() == jax.devices("cpu")[0]
+    with jax.default_device(jax.devices()[-1]):
+        assert default_device() == jax.devices()[-1]
+        assert committed({"a": np.zeros(2)})["a"].devices() == {jax.devices()[-1]}

@@ -37,6 +37,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from modqn.config import Config, ConfigError, check_objectives
+from modqn.tree import default_device
 
 RUN_FORMAT = "modqn-run"
 RUN_VERSION = 1
@@ -183,7 +184,7 @@ def unpack_tree(packed: Mapping[str, Any], like, device=None):
         n, start = int(np.prod(shape, dtype=np.int64)), starts[dtype.name]
         starts[dtype.name] = start + n
         out.append(host[dtype.name][start : start + n].reshape(shape))
-    device = jax.devices()[0] if device is None else device
+    device = default_device() if device is None else device
     out = jax.device_put(out, device)
     out = [
         jax.random.wrap_key_data(x, impl=jax.random.key_impl(leaf)) if _is_key(leaf) else x

@@ -18,16 +18,25 @@ def where_leading(mask: jax.Array, new, old):
     return jax.tree.map(pick, new, old)
 
 
+def default_device() -> jax.Device:
+    """The device JAX puts new arrays on: `jax.default_device`'s where one is set (a device or
+    a platform name), else the first device."""
+    device = jax.config.jax_default_device
+    if device is None:
+        return jax.devices()[0]
+    return jax.devices(device)[0] if isinstance(device, str) else device
+
+
 def committed(tree):
     """`tree` with every leaf committed to one device: the device of its first array leaf, or
-    the default one (`jax.default_device` included).
+    the default one (`default_device`).
 
     jit compiles committed and uncommitted inputs separately (their shardings differ), so
     fresh arrays and arrays restored from a checkpoint (committed) share a compiled program
     only once both are committed.
     """
     arrays = [leaf for leaf in jax.tree.leaves(tree) if isinstance(leaf, jax.Array)]
-    device = next(iter(arrays[0].devices())) if arrays else jax.devices()[0]
+    device = next(iter(arrays[0].devices())) if arrays else default_device()
     return jax.device_put(tree, device)
 
 
