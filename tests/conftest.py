@@ -1,8 +1,14 @@
-"""Test session setup: one persistent compilation cache for the whole session.
+"""Test session setup: test processes, and one persistent compilation cache for all of them.
 
-Many tests compile the same small programs (the smoke preset's training chunk, evaluation,
-the environment's step); XLA's persistent cache lets the second compile of an identical
-program load the first one's executable instead of compiling again.
+The suite is mostly XLA compiling programs, and one test process kept 2 cores only 68% busy
+(docs/performance.md): it runs in one test process per core (pytest-xdist, at most
+`MAX_WORKERS`), each file in one process, so that a file's module fixtures are built once
+(`--dist loadfile`, pyproject.toml).
+
+Many tests compile the same programs (the smoke preset's training chunk, evaluation, the
+environment's step), in one process or in several; XLA's persistent cache, one folder for the
+session's processes, lets the second compile of an identical program load the first one's
+executable instead of compiling again.
 
 XLA_FLAGS is part of the cache's key. It sets the one flag that `modqn.parallel` changes for a
 worker on one core to that flag's default: a worker keeps a flag its caller set, so the workers
@@ -19,6 +25,24 @@ if SCHEDULER not in os.environ.get("XLA_FLAGS", ""):  # read when JAX's backend 
 
 import jax  # noqa: E402
 
-jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="modqn-test-xla-"))
+MAX_WORKERS = 4
+"""Test processes for `-n auto`: one per core, at most this many (each holds its own JAX)."""
+
+
+def pytest_xdist_auto_num_workers(config) -> int:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(MAX_WORKERS, cores or 1))
+
+
+def _cache_dir() -> str:
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")  # the same in every process of one run
+    if run is None:
+        return tempfile.mkdtemp(prefix="modqn-test-xla-")
+    path = os.path.join(tempfile.gettempdir(), f"modqn-test-xla-{run}")
+    os.makedirs(path, exist_ok=True)
+    return path
+
+
+jax.config.update("jax_compilation_cache_dir", _cache_dir())
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
