@@ -7,8 +7,8 @@ The suite is mostly XLA compiling programs, and one test process kept 2 cores on
 
 Many tests compile the same programs (the smoke preset's training chunk, evaluation, the
 environment's step), in one process or in several; XLA's persistent cache, one folder for the
-session's processes, lets the second compile of an identical program load the first one's
-executable instead of compiling again.
+session's processes (`CACHE`), lets the second compile of an identical program load the first
+one's executable instead of compiling again.
 
 XLA_FLAGS is part of the cache's key. It sets the one flag that `modqn.parallel` changes for a
 worker on one core to that flag's default: a worker keeps a flag its caller set, so the workers
@@ -17,6 +17,7 @@ file checks the one-core flags, and that they give the same numbers, on its own.
 """
 
 import os
+import shutil
 import tempfile
 
 SCHEDULER = "--xla_cpu_enable_concurrency_optimized_scheduler"
@@ -34,13 +35,23 @@ def pytest_xdist_auto_num_workers(config) -> int:
     return max(1, min(MAX_WORKERS, cores or 1))
 
 
+CACHE = "MODQN_TEST_XLA_CACHE"
+"""The cache folder's environment variable: set by the session's first process (pytest's own,
+or its only one), inherited by the test processes pytest-xdist starts. Set it beforehand to
+keep a cache across sessions: a folder made here is removed when the session ends."""
+_made = []
+
+
 def _cache_dir() -> str:
-    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")  # the same in every process of one run
-    if run is None:
-        return tempfile.mkdtemp(prefix="modqn-test-xla-")
-    path = os.path.join(tempfile.gettempdir(), f"modqn-test-xla-{run}")
-    os.makedirs(path, exist_ok=True)
-    return path
+    if CACHE not in os.environ:
+        os.environ[CACHE] = tempfile.mkdtemp(prefix="modqn-test-xla-")
+        _made.append(os.environ[CACHE])
+    return os.environ[CACHE]
+
+
+def pytest_sessionfinish(session):
+    for path in _made:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 jax.config.update("jax_compilation_cache_dir", _cache_dir())
