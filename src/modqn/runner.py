@@ -261,15 +261,12 @@ def train_run(
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
     # the same compiled program.
     state = committed(init(seed_keys(seed, seeds)))
-    device = next(iter(jax.tree.leaves(state)[0].devices()))
     store = ckpt.CheckpointStore(out, keep=tc.keep_checkpoints)
     metrics_path = out / "metrics.csv"
     restored = store.restore_latest(state, state.learner.params) if resuming else None
     if restored is None:  # a fresh run, or one stopped before its first checkpoint
         if tc.init_modules:
-            state = jax.device_put(
-                with_modules(state, modules or initial_modules(config, seeds)), device
-            )
+            state = committed(with_modules(state, modules or initial_modules(config, seeds)))
         step, rows, best_score, counts = 0, [], [-np.inf] * seeds, [0] * seeds
         best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
     else:

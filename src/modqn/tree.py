@@ -35,8 +35,8 @@ def committed(tree):
     fresh arrays and arrays restored from a checkpoint (committed) share a compiled program
     only once both are committed.
     """
-    arrays = [leaf for leaf in jax.tree.leaves(tree) if isinstance(leaf, jax.Array)]
-    device = next(iter(arrays[0].devices())) if arrays else default_device()
+    first = next((x for x in jax.tree.leaves(tree) if isinstance(x, jax.Array)), None)
+    device = default_device() if first is None else next(iter(first.devices()))
     return jax.device_put(tree, device)
 
 
