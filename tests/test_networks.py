@@ -100,11 +100,31 @@ def test_param_format():
 
 
 @pytest.mark.parametrize(
-    ("padding", "variants"),
+    ("padding", "border", "backend", "layout", "conv"),
     [
-        ("SAME", (("unrolled", "im2col"), ("unrolled", "lax"), ("fused", "flax"))),
+        ("VALID", 0, "cpu", "unrolled", "mixed"),
+        ("VALID", 1, "cpu", "unrolled", "lax"),  # the quick preset
+        ("SAME", 0, "cpu", "unrolled", "lax"),  # the paper preset
+        ("VALID", 1, "gpu", "unrolled", "flax"),
+        ("SAME", 0, "tpu", "unrolled", "flax"),
+    ],
+)
+def test_auto_layout_and_conv_per_backend_and_view(padding, border, backend, layout, conv):
+    config = NetworkConfig(padding=padding, border=border)
+    network = make_network(config, backend=backend)
+    assert (network.layout, network.conv) == (layout, conv)
+    # A choice made by hand is kept.
+    chosen = make_network(dataclasses.replace(config, conv="im2col"), backend=backend)
+    assert chosen.conv == "im2col"
+
+
+@pytest.mark.parametrize(
+    ("padding", "border", "variants"),
+    [
+        ("SAME", 0, (("unrolled", "im2col"), ("unrolled", "lax"), ("fused", "flax"))),
         (
             "VALID",
+            0,
             (
                 ("unrolled", "im2col"),
                 ("stacked", "flax"),
@@ -112,19 +132,20 @@ def test_param_format():
                 ("fused", "mixed"),
             ),
         ),
+        ("VALID", 1, (("unrolled", "lax"), ("unrolled", "mixed"))),
     ],
 )
-def test_conv_impls_and_layouts_agree(padding, variants):
+def test_conv_impls_and_layouts_agree(padding, border, variants):
     obs = _obs(2)
-    reference = _network(padding, "unrolled", "flax")
+    reference = _network(padding, "unrolled", "flax", border=border)
     params = reference.init(jax.random.key(3))
     # Same key, same parameters whatever the convolution kernel and layout.
     for layout, conv in variants:
-        other = _network(padding, layout, conv).init(jax.random.key(3))
+        other = _network(padding, layout, conv, border=border).init(jax.random.key(3))
         jax.tree.map(np.testing.assert_array_equal, params, other)
     expected = reference.apply(params, obs)
     for layout, conv in variants:
-        out = _network(padding, layout, conv).apply(params, obs)
+        out = _network(padding, layout, conv, border=border).apply(params, obs)
         for got, want in zip(out, expected, strict=True):
             np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-4)
 

@@ -22,11 +22,18 @@ Params = Any
 CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
 
 # Chosen by measurement (`modqn bench train`, docs/performance.md); others use "flax".
-# On XLA CPU lax's convolution wins for the strided layers, and with VALID padding im2col for
-# the stride-1 layer on its 4x4 map ("mixed"), in the training loop as outside it. "lax" is
-# flax's Conv unrolled per seed under vmap (flax's Conv turns into a slow grouped convolution).
-# Fusing the networks ("fused") measured no faster than unrolled.
-_AUTO_CONV = {("cpu", "VALID"): "mixed", ("cpu", "SAME"): "lax"}
+# Keyed by (backend, padding, whether the view has a border). On XLA CPU lax's convolution wins
+# for the strided layers, and with VALID padding on the bare view im2col for the stride-1 layer
+# on its 4x4 input ("mixed"); with a border (maps 12, 5, 3) lax's wins for all three, by 11 to 14%
+# in the quick preset's training loop. "lax" is flax's Conv unrolled per seed under vmap
+# (flax's Conv turns into a slow grouped convolution). Fusing the networks ("fused") measured
+# no faster than unrolled.
+_AUTO_CONV = {
+    ("cpu", "VALID", False): "mixed",
+    ("cpu", "VALID", True): "lax",
+    ("cpu", "SAME", False): "lax",
+    ("cpu", "SAME", True): "lax",
+}
 _AUTO_LAYOUT = {"cpu": "unrolled"}
 
 
@@ -328,7 +335,8 @@ def make_network(
         layout = _AUTO_LAYOUT.get(backend, "unrolled")
     conv = network_config.conv
     if conv == "auto":
-        conv = _AUTO_CONV.get((backend, network_config.padding), "flax")
+        key = (backend, network_config.padding, network_config.border > 0)
+        conv = _AUTO_CONV.get(key, "flax")
     return Network(network_config, num_objectives, num_actions, layout, conv)
 
 
