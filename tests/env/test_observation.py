@@ -26,8 +26,11 @@ def _view(pos=(0.0, 0.0), angle=0.0, obstacles=(), chargers=(), dirt=FAR_DIRT, e
 
 
 def test_row_distances_are_jaxs_to_the_bit():
-    # A NumPy constant (importing the renderer starts no backend), as JAX computes it.
-    expected = (50 - 0.5 - jnp.arange(50, dtype=jnp.float32)) / 10.0
+    # A NumPy constant (importing the renderer starts no backend), as a jitted program computes
+    # it (XLA's CPU backend divides by the constant 10 as a multiplication by its reciprocal,
+    # which differs from NumPy's division in 10 of the 50 rows; jax 0.9's eager division did
+    # not, so only the jitted value is the same on every release the pin admits).
+    expected = jax.jit(lambda: (50 - 0.5 - jnp.arange(50, dtype=jnp.float32)) / 10.0)()
     assert _ROW_AHEAD.dtype == np.float32
     np.testing.assert_array_equal(_ROW_AHEAD, np.asarray(expected))
 

@@ -73,11 +73,11 @@ def _update_ms(config: Config, repeats: int) -> float:
     return _time_ms(update_call(config), repeats)
 
 
-def _update_in_loop_ms(config: Config, repeats: int, updates: int = 4) -> float:
-    """One update inside a `lax.scan`, as the training loop runs its updates (one seed, a new
-    batch each time, so that nothing can be hoisted out of the loop; no `lax.cond`): XLA's
-    CPU backend compiles loop bodies apart, and autodiff's convolution gradients ran several
-    times slower there than in `_update_ms`."""
+def update_in_loop_call(config: Config, updates: int = 4) -> Callable[[], object]:
+    """`updates` updates inside a `lax.scan`, as the training loop runs them (one seed, a new
+    batch each time, so that nothing can be hoisted out of the loop; no `lax.cond`), as a
+    call: XLA's CPU backend compiles loop bodies apart, and autodiff's convolution gradients
+    ran several times slower there than in `update_call`."""
     network = make_network(config.network)
     state = init_learner(config, network, jax.random.key(0))
     update = make_update(config, network)
@@ -87,7 +87,11 @@ def _update_in_loop_ms(config: Config, repeats: int, updates: int = 4) -> float:
         return jax.lax.scan(lambda s, batch: (update(s, batch)[0], None), state, batches)[0]
 
     batches = jax.vmap(_batch)(jax.random.split(jax.random.key(1), updates))
-    return _time_ms(lambda: run(state, batches), repeats) / updates
+    return lambda: run(state, batches)
+
+
+def _update_in_loop_ms(config: Config, repeats: int, updates: int = 4) -> float:
+    return _time_ms(update_in_loop_call(config, updates), repeats) / updates
 
 
 def _acting_ms(config: Config, repeats: int) -> float:
@@ -107,41 +111,62 @@ def _acting_ms(config: Config, repeats: int) -> float:
     return _time_ms(lambda: act(params, obs, key), repeats)
 
 
-def _seeds_ms(config: Config, num_seeds: int, repeats: int) -> float:
-    """Wall time of one update of `num_seeds` independent learners vmapped in one program."""
+def seeds_update_call(config: Config, num_seeds: int) -> Callable[[], object]:
+    """One update of `num_seeds` independent learners vmapped in one program, as a call."""
     network = make_network(config.network)
     keys = jax.random.split(jax.random.key(0), num_seeds)
     states = jax.vmap(lambda k: init_learner(config, network, k))(keys)
     batches = jax.vmap(_batch)(jax.random.split(jax.random.key(1), num_seeds))
     update = jax.jit(jax.vmap(make_update(config, network)))
-    return _time_ms(lambda: update(states, batches), repeats)
+    return lambda: update(states, batches)
 
 
-def _loop_timer(config: Config, steps: int = 500) -> Callable[[], float]:
-    """Compile one seed's training chunk and fill its replay memory; returns a function that
-    times one more chunk, in whole-loop environment steps per second (acting, env, replay,
-    updates), past the warm-up so that every `train_period` steps include a gradient update."""
-    from modqn.train import make_train
+def _seeds_ms(config: Config, num_seeds: int, repeats: int) -> float:
+    return _time_ms(seeds_update_call(config, num_seeds), repeats)
+
+
+def loop_timer(
+    config: Config, steps: int = 500, num_seeds: int = 1, replay_size: int | None = None
+) -> Callable[[], float]:
+    """Compile a training chunk of `num_seeds` seeds (vmapped past one, as `modqn train
+    --seeds` runs them) and fill the replay memory (`replay_size`, default `steps`); returns a
+    function that times the next chunk, in whole-loop environment steps per second per seed
+    (acting, env, replay, updates), past the warm-up so that every `train_period` steps include
+    a gradient update. Each call goes on from where the last one ended."""
+    from modqn.train import make_train, seed_keys
 
     train = dataclasses.replace(
-        config.train, learning_starts=0, chunk_steps=steps, total_steps=steps, replay_size=steps
+        config.train,
+        learning_starts=0,
+        chunk_steps=steps,
+        total_steps=steps,
+        replay_size=replay_size or steps,
     )
     trainer = make_train(config.replace(train=train))
-    run_chunk = jax.jit(trainer.run_chunk)
-    state, _ = run_chunk(trainer.init(jax.random.PRNGKey(0)), jnp.int32(0))  # compile, fill
+    if num_seeds == 1:
+        run_chunk = jax.jit(trainer.run_chunk)
+        state = trainer.init(jax.random.PRNGKey(0))
+    else:
+        run_chunk = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
+        state = jax.vmap(trainer.init)(seed_keys(0, num_seeds))
+    state, _ = run_chunk(state, jnp.int32(0))  # compile, fill the memory
     jax.block_until_ready(state)
+    done = [steps, state]
 
     def timed() -> float:
         start = time.perf_counter()
-        jax.block_until_ready(run_chunk(state, jnp.int32(steps)))
-        return steps / (time.perf_counter() - start)
+        state, _ = run_chunk(done[1], jnp.int32(done[0]))
+        jax.block_until_ready(state)
+        rate = steps / (time.perf_counter() - start)
+        done[:] = [done[0] + steps, state]
+        return rate
 
     return timed
 
 
 def loop_steps_per_s(config: Config, steps: int = 500) -> float:
     """Whole-loop environment steps per second of one seed in this process."""
-    return _loop_timer(config, steps)()
+    return loop_timer(config, steps)()
 
 
 def _worker_config(argv: list[str]) -> Config:
@@ -151,7 +176,7 @@ def _worker_config(argv: list[str]) -> Config:
 
 def _loop_worker(argv: list[str]) -> None:
     """One of `pinned_all_at_once`'s processes: one seed's whole loop, in steps per second."""
-    _ready_then_time(_loop_timer(_worker_config(argv)))
+    _ready_then_time(loop_timer(_worker_config(argv)))
 
 
 def _update_worker(argv: list[str]) -> None:
