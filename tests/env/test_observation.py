@@ -6,7 +6,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from modqn.env import EnvParams, make_state, render_observation, reset_state
@@ -184,6 +184,7 @@ def _random_states(seed, n):
 
 @settings(max_examples=6, deadline=None)
 @given(seed=st.integers(0, 2**30))
+@example(seed=468329)  # view 2 faces 4e-4 off +y: two edges along pixel rows, 10 knife-edge pixels
 def test_matches_a_per_pixel_reference(seed):
     states = _random_states(seed, 16)
     images = np.asarray(_render_many(states))[..., 0]
@@ -191,7 +192,9 @@ def test_matches_a_per_pixel_reference(seed):
         state = jax.tree.map(lambda leaf, i=i: leaf[i], states)
         reference, edge = reference_view(state)
         np.testing.assert_array_equal(images[i][~edge], reference[~edge])
-        assert edge.sum() < 10
+        # Almost every pixel is compared. A view a hair off an axis can lay a shape's edge
+        # along a row or column of pixel centres, each such edge up to 50 knife-edge pixels.
+        assert edge.sum() <= 2 * 50
 
 
 def test_axis_aligned_views_match_the_reference():
