@@ -322,7 +322,9 @@ class Config:
     @staticmethod
     def quick() -> Config:
         """Learns visibly on a 2-core CPU in about 15 minutes per seed (VALID padding, with a
-        border of 1 so that the networks see the whole view, the agent's energy included)."""
+        border of 1 so that the networks see the whole view, the agent's energy included).
+        Evaluated over the paper's 100 episodes per model and priority set: over 20, the
+        layouts' noise alone moved the random policy's recharging return by 7 points."""
         return Config(
             network=NetworkConfig(padding="VALID", border=1),
             train=TrainConfig(
@@ -333,7 +335,7 @@ class Config:
                 target_update_period=1_000,
                 chunk_steps=5_000,
             ),
-            eval=EvalConfig(episodes=20, max_steps=1000),
+            eval=EvalConfig(episodes=100, max_steps=1000),
             preset="quick",
         )
 
