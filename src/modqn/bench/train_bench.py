@@ -151,15 +151,15 @@ def loop_timer(
         state = jax.vmap(trainer.init)(seed_keys(0, num_seeds))
     state, _ = run_chunk(state, jnp.int32(0))  # compile, fill the memory
     jax.block_until_ready(state)
-    done = [steps, state]
+    t = steps
 
     def timed() -> float:
+        nonlocal state, t
         start = time.perf_counter()
-        state, _ = run_chunk(done[1], jnp.int32(done[0]))
+        state, _ = run_chunk(state, jnp.int32(t))
         jax.block_until_ready(state)
-        rate = steps / (time.perf_counter() - start)
-        done[:] = [done[0] + steps, state]
-        return rate
+        t += steps
+        return steps / (time.perf_counter() - start)
 
     return timed
 
