@@ -37,7 +37,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from modqn.config import Config, ConfigError, check_objectives
-from modqn.tree import default_device
+from modqn.tree import default_device, device_of
 
 RUN_FORMAT = "modqn-run"
 RUN_VERSION = 1
@@ -197,14 +197,6 @@ def _sizes(host: Mapping[str, np.ndarray]) -> dict[str, int]:
     return {name: len(array) for name, array in host.items()}
 
 
-def _device_of(like):
-    """The device of the first array leaf of `like`, or None (shape-dtype structs only)."""
-    for leaf in jax.tree.leaves(like):
-        if isinstance(leaf, jax.Array):
-            return next(iter(leaf.devices()))
-    return None
-
-
 class CheckpointStore:
     """Periodic and best checkpoints of one run folder."""
 
@@ -254,7 +246,7 @@ class CheckpointStore:
         out = {
             name: restored[name]
             if unpacked[name]
-            else unpack_tree(restored[f"packed_{name}"], like, _device_of(like))
+            else unpack_tree(restored[f"packed_{name}"], like, device_of(like))
             for name, like in trees.items()
         }
         return out | ({"meta": dict(restored["meta"])} if meta else {})

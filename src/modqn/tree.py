@@ -27,6 +27,14 @@ def default_device() -> jax.Device:
     return jax.devices(device)[0] if isinstance(device, str) else device
 
 
+def device_of(tree) -> jax.Device | None:
+    """The device of the first array leaf of `tree`, or None (no arrays: shape-dtype structs)."""
+    for leaf in jax.tree.leaves(tree):
+        if isinstance(leaf, jax.Array):
+            return next(iter(leaf.devices()))
+    return None
+
+
 def committed(tree):
     """`tree` with every leaf committed to one device: the device of its first array leaf, or
     the default one (`default_device`).
@@ -35,9 +43,8 @@ def committed(tree):
     fresh arrays and arrays restored from a checkpoint (committed) share a compiled program
     only once both are committed.
     """
-    first = next((x for x in jax.tree.leaves(tree) if isinstance(x, jax.Array)), None)
-    device = default_device() if first is None else next(iter(first.devices()))
-    return jax.device_put(tree, device)
+    device = device_of(tree)
+    return jax.device_put(tree, default_device() if device is None else device)
 
 
 def skip_unless(needed: jax.Array, update, carry, *consts):
