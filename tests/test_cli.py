@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from modqn.cli import main, parse_priorities
-from modqn.config import ConfigError
+from modqn.config import PAPER_PRIORITY_SETS, ConfigError
 
 
 def test_importing_modqn_leaves_jax_to_be_configured():
@@ -37,10 +37,19 @@ def test_parse_priorities():
         parse_priorities("a,b,c")
 
 
-def test_train_smoke_then_refuse_to_overwrite(tmp_path, capsys):
-    out = tmp_path / "run"
-    argv = ["train", "--preset", "smoke", "--seeds", "2", "--out", str(out), "--no-progress"]
-    assert main(argv) == 0
+TRAIN_SMOKE = ["train", "--preset", "smoke", "--seeds", "2", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "run"
+    assert main([*TRAIN_SMOKE, "--out", str(out)]) == 0
+    return out
+
+
+def test_train_smoke_then_refuse_to_overwrite(trained, capsys):
+    out = trained
+    argv = [*TRAIN_SMOKE, "--out", str(out)]
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "complete" and info["variant"] == "dv"
     config = json.loads((out / "config.json").read_text())
@@ -49,6 +58,36 @@ def test_train_smoke_then_refuse_to_overwrite(tmp_path, capsys):
     assert main(argv) == 2
     assert "already exists" in capsys.readouterr().err
     assert (out / "metrics.csv").read_text() == before
+
+
+def test_evaluate_and_render_a_trained_run(trained, tmp_path, capsys):
+    capsys.readouterr()
+    # The reproduction's evaluation shapes (the paper's ten sets, 2 episodes): one program.
+    assert main(["evaluate", str(trained), "--episodes", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["episodes"] == 2 and result["runs"][0]["seeds"] == [0, 1]
+    rows = result["variants"]["dv"]
+    assert [row["priorities"] for row in rows] == [list(p) for p in PAPER_PRIORITY_SETS]
+    for row in rows:  # the total is the sum of the objectives' means
+        assert row["total"] == pytest.approx(row["ca"] + row["fc"] + row["rg"], abs=1e-4)
+    video = tmp_path / "episode.gif"
+    argv = ["render", str(trained), "--out", str(video), "--seed-index", "1", "--episode", "1"]
+    assert main([*argv, "--max-steps", "50"]) == 0
+    assert f"video written to {video}" in capsys.readouterr().out
+    from PIL import Image
+
+    with Image.open(video) as gif:
+        assert gif.n_frames == 50
+    # A bad priority vector or seed index is named, and nothing is written.
+    assert (
+        main(["render", str(trained), "--out", str(tmp_path / "x.gif"), "--priorities", "1,1"]) == 2
+    )
+    assert (
+        main(["render", str(trained), "--out", str(tmp_path / "y.gif"), "--seed-index", "2"]) == 2
+    )
+    err = capsys.readouterr().err
+    assert "expected 3" in err and "seed_index" in err
+    assert not (tmp_path / "x.gif").exists() and not (tmp_path / "y.gif").exists()
 
 
 def test_bad_flag_fails_before_any_work(tmp_path):

@@ -68,5 +68,15 @@ def test_pareto_front_and_summary():
     pts = np.array([[1, 1, 1], [2, 2, 2], [3, 0, 0]], float)
     np.testing.assert_array_equal(pareto_front(pts), [[2, 2, 2], [3, 0, 0]])
     out = morl_summary({"a": pts, "b": pts - 1}, [[1, 1, 1]] * 3)
-    assert out["a"]["hypervolume"] > out["b"]["hypervolume"]
-    assert out["a"]["pareto_points"] == 2
+    # One reference for both: nadir (0, -1, -1) minus max(10% of the range 3, 1) = 1.
+    np.testing.assert_allclose(out["reference_point"], [-1.0, -2.0, -2.0])
+    # a: boxes of (2, 2, 2) and (3, 0, 0) from the reference, 48 + 16, less their overlap 12.
+    assert out["a"]["hypervolume"] == pytest.approx(52.0)
+    # b: (1, 1, 1) and (2, -1, -1), 18 + 3 - 2; (0, 0, 0) is dominated.
+    assert out["b"]["hypervolume"] == pytest.approx(19.0)
+    # Weight (1/3, 1/3, 1/3) for every row: the utilities of a's rows are 1, 2, 1.
+    assert out["a"]["expected_utility"] == pytest.approx(4 / 3)
+    assert out["a"]["front_expected_utility"] == pytest.approx(2.0)
+    assert out["b"]["expected_utility"] == pytest.approx(1 / 3)
+    assert out["b"]["front_expected_utility"] == pytest.approx(1.0)
+    assert (out["a"]["pareto_points"], out["b"]["pareto_points"]) == (2, 2)

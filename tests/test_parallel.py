@@ -112,31 +112,38 @@ def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, lau
 
 def test_a_worker_on_one_core_gets_the_one_core_flags_and_the_same_numbers(monkeypatch):
     # A learner update of 2 seeds vmapped (where the scheduler interleaves the seeds' work) in
-    # a pinned process with the one-core flags, against this process on all its cores.
-    from one_core_probe import update_digest
-
-    core = min(os.sched_getaffinity(0))
-    with monkeypatch.context() as patch:
-        patch.delenv("XLA_FLAGS", raising=False)  # as a user's shell: none set
-        proc = parallel.pinned_python(
-            frozenset({core}),
-            "one_core_probe",
-            "main",
-            [],
-            cwd=Path(__file__).parent,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-    try:
-        here = update_digest()  # meanwhile
-        out, err = proc.communicate(timeout=300)
-    finally:
-        proc.kill()
-    assert proc.returncode == 0, err
-    flags, digest = out.splitlines()
-    assert flags == f"XLA_FLAGS={' '.join(parallel.ONE_CORE_XLA_FLAGS)}"
-    assert digest == f"digest={here}"  # the scheduler orders the work, not its arithmetic
+    # a pinned process with the one-core flags, against one pinned to the same core with the
+    # scheduler on. (Against this process on all its cores the bits may differ: on some CPUs
+    # XLA splits a reduction by the number of threads, docs/performance.md.)
+    core = frozenset({min(os.sched_getaffinity(0))})
+    scheduler_on = "--xla_cpu_enable_concurrency_optimized_scheduler=true"
+    outputs = {}
+    for name, flags in (("one-core flags", None), ("scheduler on", scheduler_on)):
+        with monkeypatch.context() as patch:
+            if flags is None:
+                patch.delenv("XLA_FLAGS", raising=False)  # as a user's shell: none set
+            else:
+                patch.setenv("XLA_FLAGS", flags)  # a flag the caller sets is kept as set
+            proc = parallel.pinned_python(
+                core,
+                "one_core_probe",
+                "main",
+                [],
+                cwd=Path(__file__).parent,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        try:
+            out, err = proc.communicate(timeout=300)
+        finally:
+            proc.kill()
+        assert proc.returncode == 0, err
+        outputs[name] = out.splitlines()
+    assert outputs["one-core flags"][0] == f"XLA_FLAGS={' '.join(parallel.ONE_CORE_XLA_FLAGS)}"
+    assert outputs["scheduler on"][0] == f"XLA_FLAGS={scheduler_on}"
+    digests = {name: lines[1] for name, lines in outputs.items()}
+    assert digests["one-core flags"] == digests["scheduler on"], digests  # order, not arithmetic
 
 
 def test_a_failing_worker_names_its_run_and_log_and_stops_the_others(

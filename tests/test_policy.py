@@ -33,13 +33,12 @@ def test_drives_the_gymnasium_env():
     run = Run(Path("x"), CONFIG, (0, 1), PARAMS, "best")
     policy = MODQNPolicy(run, seed_index=1, mu_scale=0.0)
     seed1 = jax.tree.map(lambda x: x[1], PARAMS)
-    total = np.zeros(3)
     for _ in range(5):
         w = np.array([0.5, 0.3, 0.2])
         action = policy.eval(obs, w)
         assert isinstance(action, int) and action == reference_action(seed1, obs, w)
         obs, reward, terminated, truncated, _ = env.step(action)
-        total += reward
+        assert reward.shape == (3,)  # the vector reward, one entry per objective
         assert not (terminated or truncated)
     assert policy.last_decision_values.shape == (1, 3)
     env.close()

@@ -46,6 +46,9 @@ def test_reproduce_writes_everything(reproduced):
     assert results["headline_counts"]["ours"] == headline_counts(*written)
     assert "\\cellcolor" in (reproduced / "table_dv.tex").read_text()
     assert len(read_metrics(reproduced / "dv" / "metrics.csv")) == 2  # one curve per seed
+    for variant, use_dv in (("dv", True), ("nodv", False)):  # each folder trained its variant
+        config = json.loads((reproduced / variant / "config.json").read_text())
+        assert config["train"]["decision_values"] is use_dv, variant
 
 
 def test_reproduce_resumes_a_finished_folder(reproduced):

@@ -218,6 +218,17 @@ def test_the_shared_program_ignores_exactly_the_fields_it_drops():
     assert _lowered_chunk(read) != program
 
 
+def test_the_variant_and_the_priorities_reach_the_training_state():
+    from modqn.runner import compiled_trainer
+
+    for use_dv, priorities in ((True, (1.0, 1.0, 1.0)), (False, (0.2, 0.3, 0.5))):
+        train = dataclasses.replace(CONFIG.train, decision_values=use_dv, priorities=priorities)
+        init, _ = compiled_trainer(CONFIG.replace(train=train))
+        state = init(jax.random.split(jax.random.key(0), 2))
+        np.testing.assert_array_equal(state.use_decision_values, [use_dv, use_dv])
+        np.testing.assert_allclose(state.priorities, [priorities, priorities], rtol=1e-6)
+
+
 def test_a_running_training_redraws_its_curve(tmp_path, monkeypatch):
     import modqn.runner as runner
 

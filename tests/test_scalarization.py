@@ -4,7 +4,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.scalarization import q_sigma, scale_q, scaled_decision_value, select_action
+from modqn.scalarization import (
+    decision_values_used,
+    q_sigma,
+    scale_q,
+    scaled_decision_value,
+    select_action,
+    tie_breaker,
+)
 
 
 def test_scale_q_maps_min_to_zero_max_to_one():
@@ -24,6 +31,30 @@ def test_paper_worked_example_selects_middle_action():
     np.testing.assert_allclose(scores, [1.0, 1.1, 1.0], rtol=1e-6)
     action = select_action(jax.random.key(0), q, jnp.ones(2), jnp.ones(2), 0.0, True, 0.01)
     assert int(action) == 1
+
+
+def test_q_sigma_scales_each_q_vector_first():
+    # The worked example's vectors before scaling: raw sums would pick action 2 (2, 7, 10);
+    # scaled to [0, 0.6, 1] and [1, 0.5, 0] they pick the middle one, as in the paper.
+    q = jnp.array([[0.0, 6.0, 10.0], [-3.0, -4.0, -5.0]])
+    scores = q_sigma(q, jnp.ones(2), jnp.ones(2), jnp.zeros(3))
+    np.testing.assert_allclose(scores, [1.0, 1.1, 1.0], rtol=1e-6)
+    action = select_action(jax.random.key(0), q, jnp.ones(2), jnp.ones(2), 0.0, True, 0.01)
+    assert int(action) == 1
+    # A vector with all entries equal casts no vote, whatever its size.
+    flat = q_sigma(
+        jnp.array([[7.0, 7.0, 7.0], [0.0, 6.0, 10.0]]), jnp.ones(2), jnp.ones(2), 0 * q[0]
+    )
+    np.testing.assert_allclose(flat, [0.0, 0.6, 1.0], rtol=1e-6)
+
+
+def test_decision_values_used_and_tie_breaker():
+    d = jnp.array([0.2, 0.7, 0.05])
+    np.testing.assert_array_equal(decision_values_used(d, jnp.array(True)), d)
+    np.testing.assert_array_equal(decision_values_used(d, jnp.array(False)), jnp.ones(3))
+    mu = tie_breaker(jax.random.key(3), 5, 0.01)
+    assert mu.shape == (5,) and np.all((mu >= 0) & (mu < 0.01))
+    np.testing.assert_array_equal(mu, 0.01 * jax.random.uniform(jax.random.key(3), (5,)))
 
 
 def test_decision_values_weight_objectives():

@@ -1,10 +1,15 @@
 """Pytree helpers: selection along the leading axis, work skipped unless needed, commitment."""
 
+import os
+import subprocess
+import sys
+import textwrap
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.tree import committed, default_device, skip_unless, where_leading
+from modqn.tree import committed, default_device, device_of, skip_unless, where_leading
 
 
 def _double_and_shift(carry, shift):
@@ -76,10 +81,35 @@ def test_committed_puts_every_leaf_on_one_device_and_keeps_values():
     assert f._cache_size() == 1  # committed twice: one program
 
 
-def test_default_device_reads_jax_default_device():
-    assert default_device() == jax.devices()[0]
-    with jax.default_device("cpu"):  # a platform name
-        assert default_device() == jax.devices("cpu")[0]
-    with jax.default_device(jax.devices()[-1]):
-        assert default_device() == jax.devices()[-1]
-        assert committed({"a": np.zeros(2)})["a"].devices() == {jax.devices()[-1]}
+def test_device_of_is_the_first_array_leafs():
+    assert device_of({"a": 1.0, "b": jax.ShapeDtypeStruct((2,), jnp.float32)}) is None
+    assert device_of({"a": 1.0, "b": jnp.zeros(2)}) == jax.devices()[0] == default_device()
+
+
+def test_default_device_and_commitment_follow_the_chosen_device():
+    # On two host devices, so that the default device and the first one differ.
+    code = textwrap.dedent(
+        """
+        import jax, numpy as np
+        from modqn.tree import committed, default_device, device_of
+        first, second = jax.devices()
+        assert default_device() == first
+        with jax.default_device("cpu"):  # a platform name
+            assert default_device() == first
+        with jax.default_device(second):
+            assert default_device() == second
+            assert committed({"a": np.zeros(2)})["a"].devices() == {second}
+        # A tree already on a device stays there, whatever the default.
+        on_second = jax.device_put({"a": np.zeros(2), "b": np.ones(3)}, second)
+        assert device_of(on_second) == second
+        out = committed({"a": on_second["a"], "b": np.ones(3)})
+        assert all(x.devices() == {second} and x.committed for x in jax.tree.leaves(out))
+        print("ok")
+        """
+    )
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]

@@ -10,7 +10,7 @@ from PIL import Image
 from modqn.checkpoint import Run
 from modqn.config import Config, ConfigError
 from modqn.networks import make_network
-from modqn.video import render_episode, write_video
+from modqn.video import render_episode, run_trace, trace_frames, write_video
 
 CONFIG = Config.smoke()
 
@@ -25,7 +25,7 @@ def test_short_gif_has_expected_frames_and_size(tmp_path):
     # (1, 1, 1) for the smoke preset's evaluation length: the reproduction's trace program.
     steps = CONFIG.eval.max_steps
     out = render_episode(
-        fake_run(),
+        run := fake_run(),
         (1, 1, 1),
         tmp_path / "ep.gif",
         seed_index=1,
@@ -33,12 +33,16 @@ def test_short_gif_has_expected_frames_and_size(tmp_path):
         max_steps=steps,
         size=100,
     )
+    # The frames of the traced episode (the map with its bars beside the agent's view, whose
+    # composition tests/env/test_viewer.py checks), written without loss.
+    expected = trace_frames(run_trace(run, (1, 1, 1), 1, 1, steps), size=100)
     with Image.open(out) as gif:
         assert gif.n_frames == steps
         assert gif.size == (200, 100)  # map beside the agent's view
-        gif.seek(0)
-        first = np.asarray(gif.convert("RGB"))
-    assert first.std() > 0
+        for t in range(steps):
+            gif.seek(t)
+            np.testing.assert_array_equal(np.asarray(gif.convert("RGB")), expected[t], f"{t}")
+    assert not np.array_equal(expected[0], expected[-1])  # the agent moved
 
 
 def test_mp4_and_bad_suffix(tmp_path):

@@ -208,7 +208,8 @@ class TrainConfig:
     frozen: tuple[str, ...] = ()
     """Objectives (ca, fc, rg) whose modules do not learn: they act as initialised or loaded."""
     chunk_steps: int = 10_000
-    """Environment steps per jitted chunk (progress, metrics and checkpoints in between)."""
+    """Environment steps per jitted chunk (progress, metrics, checkpoints and model selection in
+    between: the reference checked its best model every 10,000 steps, the paper preset's value)."""
     keep_checkpoints: int = 3
     """Periodic checkpoints kept; the best params are kept for each of them (and one more)."""
     best_window: int = 100

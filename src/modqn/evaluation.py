@@ -21,7 +21,7 @@ from modqn.config import ConfigError, NetworkConfig, check_priorities
 from modqn.env import Cleaner
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES
 from modqn.networks import make_network
-from modqn.scalarization import q_sigma
+from modqn.scalarization import decision_values_used, q_sigma, tie_breaker
 from modqn.tree import committed, where_leading
 
 Params = Any
@@ -88,13 +88,13 @@ def greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objecti
     that run. Returns actions [B] and scaled decision values [B, O] (0 where a module is off).
     """
     batch = obs.shape[0]
-    mu = mu_scale * jax.vmap(lambda k: jax.random.uniform(k, (NUM_ACTIONS,)))(keys)
+    mu = jax.vmap(lambda k: tie_breaker(k, NUM_ACTIONS, mu_scale))(keys)
     if not objectives:  # every module off: only mu decides
         return jnp.argmax(mu, axis=-1), jnp.zeros((batch, NUM_OBJECTIVES))
     out = net.apply(params, obs, objectives=objectives)
     q = jnp.moveaxis(out.q, 1, 0)  # [B, O', A]
     d = jnp.moveaxis(out.scaled_decision_value, 1, 0)  # [B, O']
-    d = jnp.where(use_dv, d, jnp.ones_like(d))
+    d = decision_values_used(d, use_dv)
     p = priorities[:, jnp.array(objectives)]
     actions = jnp.argmax(jax.vmap(q_sigma)(q, d, p, mu), axis=-1)
     d_full = jnp.zeros((batch, NUM_OBJECTIVES)).at[:, jnp.array(objectives)].set(d)

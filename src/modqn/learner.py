@@ -132,5 +132,7 @@ def make_update(
 
 
 def update_target(state: LearnerState) -> LearnerState:
-    """Hard target update: theta^- <- theta."""
+    """Hard target update theta^- <- theta, every K steps (section "Learning": the target
+    network "is updated only each K iterations"; K = 1,000 in the table of section
+    "MODQN-DV implementation")."""
     return state.replace(target_params=state.params)

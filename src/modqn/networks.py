@@ -71,11 +71,15 @@ class Torso(nn.Module):
         return x.reshape(x.shape[0], -1)
 
 
-class DuelingHead(nn.Module):
-    """Dueling streams; D is one linear output on the state-value stream's hidden layer.
+def dueling_q(value: jax.Array, advantage: jax.Array) -> jax.Array:
+    """The dueling architecture's Q(s, a) = V(s) + A(s, a) - mean_a A(s, a) (section
+    "MODQN-DV implementation": dueling double DQNs). value [B, 1], advantage [B, A] -> [B, A]."""
+    return value + advantage - advantage.mean(axis=-1, keepdims=True)
 
-    Q(s, a) = V(s) + A(s, a) - mean_a A(s, a) (the dueling architecture).
-    Returns q [B, A] and the raw decision value D [B].
+
+class DuelingHead(nn.Module):
+    """Dueling streams (`dueling_q`); D is one linear output on the state-value stream's hidden
+    layer (section "MODQN-DV implementation"). Returns q [B, A] and the raw decision value D [B].
     """
 
     hidden: int
@@ -88,8 +92,7 @@ class DuelingHead(nn.Module):
         decision_value = nn.Dense(1, name="decision_value")(value_hidden)[:, 0]
         advantage_hidden = nn.relu(nn.Dense(self.hidden, name="advantage_hidden")(features))
         advantage = nn.Dense(self.num_actions, name="advantage")(advantage_hidden)
-        q = value + advantage - advantage.mean(axis=-1, keepdims=True)
-        return q, decision_value
+        return dueling_q(value, advantage), decision_value
 
 
 class ObjectiveNetwork(nn.Module):
@@ -152,8 +155,7 @@ def fused_objective_networks(
         value = value_h @ head["value"]["kernel"] + head["value"]["bias"]
         decision_value = value_h @ head["decision_value"]["kernel"] + head["decision_value"]["bias"]
         advantage = advantage_h @ head["advantage"]["kernel"] + head["advantage"]["bias"]
-        q = value + advantage - advantage.mean(axis=-1, keepdims=True)
-        outputs.append((q, decision_value[:, 0]))
+        outputs.append((dueling_q(value, advantage), decision_value[:, 0]))
     return jnp.stack([q for q, _ in outputs]), jnp.stack([d for _, d in outputs])
 
 

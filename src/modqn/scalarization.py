@@ -33,6 +33,22 @@ def scaled_decision_value(decision_value: jax.Array, w: jax.Array, b: jax.Array)
     return jax.nn.sigmoid(w * (jax.lax.stop_gradient(decision_value) + b))
 
 
+def decision_values_used(d: jax.Array, use_decision_values: jax.Array | bool) -> jax.Array:
+    """The decision values that weigh the modules: d itself for MODQN-DV, ones for MODQN
+    (section "Experiments", case (b): decision values "forcefully set to 1").
+
+    `use_decision_values` is a bool array (sweepable without recompiling); broadcasts with d.
+    """
+    return jnp.where(jnp.asarray(use_decision_values), d, jnp.ones_like(d))
+
+
+def tie_breaker(key: jax.Array, num_actions: int, mu_scale: jax.Array | float) -> jax.Array:
+    """mu of Eq. q_sigma, section "Decision Value": "a vector containing very small random
+    values", here mu_scale * u with u ~ U[0, 1)^A, so that a random action is chosen when
+    every weighted vote is 0. key -> [A]."""
+    return mu_scale * jax.random.uniform(key, (num_actions,))
+
+
 def q_sigma(q: jax.Array, d: jax.Array, priorities: jax.Array, mu: jax.Array) -> jax.Array:
     """Eq. q_sigma, section "Decision Value": q_sigma = mu + sum_i d_i p_i scale(q_i).
 
@@ -60,9 +76,8 @@ def select_action(
     """The executed (combined) action for one state: argmax of q_sigma with exploration.
 
     q [O, A], d [O] scaled decision values, priorities [O] -> int32 action.
-    mu = mu_scale * u with u ~ U[0, 1)^A breaks ties (section "Decision Value").
-    `use_decision_values` is a bool array (sweepable without recompiling); False is MODQN:
-    every d_i = 1.
+    mu (`tie_breaker`) breaks ties; `use_decision_values` False is MODQN
+    (`decision_values_used`: every d_i = 1).
     exploration (static):
       "per_objective" (the reference): with probability epsilon, independently for each
         objective, q_i is replaced by U[-1, 1]^A before scaling;
@@ -73,8 +88,8 @@ def select_action(
     chex.assert_shape(d, (num_objectives,))
     chex.assert_shape(priorities, (num_objectives,))
     key_explore, key_random, key_mu = jax.random.split(key, 3)
-    d = jnp.where(jnp.asarray(use_decision_values), d, jnp.ones_like(d))
-    mu = mu_scale * jax.random.uniform(key_mu, (num_actions,))
+    d = decision_values_used(d, use_decision_values)
+    mu = tie_breaker(key_mu, num_actions, mu_scale)
     if exploration == "per_objective":
         explore = jax.random.uniform(key_explore, (num_objectives,)) < epsilon
         random_q = jax.random.uniform(key_random, q.shape, minval=-1.0, maxval=1.0)

@@ -54,7 +54,8 @@ class StepMetrics(NamedTuple):
 
 
 def linear_epsilon(config: Config, t: jax.Array) -> jax.Array:
-    """Linear exploration schedule from epsilon_start to epsilon_end over epsilon_decay_steps."""
+    """Linear exploration schedule from epsilon_start to epsilon_end over epsilon_decay_steps
+    (the table of section "MODQN-DV implementation": 1 to 0.1 by step 100,000)."""
     c = config.train
     fraction = jnp.clip(t / c.epsilon_decay_steps, 0.0, 1.0)
     return c.epsilon_start + fraction * (c.epsilon_end - c.epsilon_start)

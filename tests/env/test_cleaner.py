@@ -65,8 +65,15 @@ def test_jit_and_no_jit_agree():
         plain = ENV.step_auto_reset(jax.random.key(4), plain_reset[1], jnp.int32(2), PARAMS)
     np.testing.assert_array_equal(plain_reset[1].dirt, state.dirt)
     np.testing.assert_array_equal(jitted[0], plain[0])
-    np.testing.assert_allclose(jitted[1].agent_pos, plain[1].agent_pos, atol=1e-6)
-    np.testing.assert_allclose(jitted[2], plain[2], atol=1e-6)
+    # Every output: the state's leaves, the reward, terminated, truncated and info's leaves.
+    paths = jax.tree_util.tree_flatten_with_path(jitted[1:])[0]
+    for (path, a), b in zip(paths, jax.tree.leaves(plain[1:]), strict=True):
+        name = jax.tree_util.keystr(path)
+        assert a.shape == b.shape and a.dtype == b.dtype, name
+        if jnp.issubdtype(a.dtype, jnp.floating):
+            np.testing.assert_allclose(a, b, atol=1e-6, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def test_vmap_equals_a_python_loop_and_keys_matter():
