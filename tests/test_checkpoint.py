@@ -1,76 +1,12 @@
-"""Packed checkpoints: bit-exact round trips, and checkpoints written before packing."""
+"""Checkpoint stores: packed saves, damage caught by checksums, checkpoints written before
+packing."""
 
-import subprocess
-import sys
-
-import jax
 import jax.numpy as jnp
-import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
-from modqn.checkpoint import CheckpointStore, pack_tree, unpack_tree
-
-
-def _tree():
-    return {
-        "w": [jnp.arange(6, dtype=jnp.float32).reshape(2, 3), jnp.array([np.nan, -0.0, np.inf])],
-        "count": jnp.array([3, -1], jnp.int32),
-        "done": jnp.array([[True, False]]),
-        "obs": jnp.arange(10, dtype=jnp.uint8),
-        "key": jax.random.split(jax.random.key(7), 2),
-        "scalar": jnp.float32(2.5),
-    }
-
-
-def _assert_bits_equal(a, b):
-    assert jax.tree.structure(a) == jax.tree.structure(b)
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-        assert x.dtype == y.dtype and x.shape == y.shape
-        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-            x, y = jax.random.key_data(x), jax.random.key_data(y)
-        bits = [np.asarray(v).reshape(-1).view(np.uint8) for v in (x, y)]
-        np.testing.assert_array_equal(*bits)  # NaNs and signed zeros too
-
-
-def test_pack_is_one_array_per_dtype_and_unpack_is_bit_exact():
-    tree = _tree()
-    packed = pack_tree(tree)
-    # In pytree order (dict keys sorted), each dtype named where it first appears.
-    assert list(packed) == ["int32", "bool", "uint32", "uint8", "float32"]
-    np.testing.assert_array_equal(packed["float32"][:7], [2.5, 0, 1, 2, 3, 4, 5])
-    assert len(packed["float32"]) == 1 + 6 + 3 and len(packed["uint32"]) == 4  # keys: 2 words
-    back = unpack_tree(packed, tree)
-    _assert_bits_equal(back, tree)
-    assert jax.random.key_impl(back["key"]) == jax.random.key_impl(tree["key"])
-    assert all(leaf.committed for leaf in jax.tree.leaves(back))  # as restored arrays are
-    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree["w"])
-    _assert_bits_equal(unpack_tree(pack_tree(tree["w"]), like), tree["w"])
-
-
-def test_unpack_into_shapes_alone_honours_jax_default_device():
-    # Two CPU devices need a process of their own (the number is fixed when JAX starts).
-    code = """
-import jax, jax.numpy as jnp
-jax.config.update("jax_num_cpu_devices", 2)
-from modqn.checkpoint import pack_tree, unpack_tree
-tree = {"w": jnp.arange(4.0), "n": jnp.int32(3)}
-like = jax.eval_shape(lambda: tree)
-second = jax.devices()[1]
-with jax.default_device(second):
-    back = unpack_tree(pack_tree(tree), like)
-assert all(x.devices() == {second} and x.committed for x in jax.tree.leaves(back)), back
-assert unpack_tree(pack_tree(tree), like)["w"].devices() == {jax.devices()[0]}
-"""
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
-
-
-def test_unpack_refuses_arrays_of_another_tree():
-    tree = _tree()
-    packed = pack_tree(tree)
-    packed["float32"] = packed["float32"][:-1]
-    with pytest.raises(ValueError, match="packed arrays"):
-        unpack_tree(packed, tree)
+from modqn.checkpoint import CheckpointStore
+from test_packed import _assert_bits_equal, _tree
 
 
 def test_checkpoints_written_before_packing_still_restore(tmp_path):
@@ -100,3 +36,26 @@ def test_checkpoints_written_before_packing_still_restore(tmp_path):
     _assert_bits_equal(restored_state, state)
     _assert_bits_equal(best, params)
     store.close()
+
+
+def test_bytes_changed_on_disk_are_caught_and_the_previous_checkpoint_restores(tmp_path):
+    tree = {"w": jnp.arange(100_000, dtype=jnp.float32), "n": jnp.arange(10)}
+    meta = {"step": 1, "best_score": [0.0], "episodes": [0]}
+    store = CheckpointStore(tmp_path, keep=3)
+    store.save(1, tree, tree["w"], tree["w"], meta)
+    store.save(2, tree, tree["w"], tree["w"], {**meta, "step": 2})
+    store.close()
+    # One byte of the state's float32 data (stored uncompressed: Orbax itself reads it back
+    # without complaint).
+    files = [f for f in (tmp_path / "checkpoints" / "2" / "packed_state").rglob("*") if f.is_file()]
+    data_file = max(files, key=lambda f: f.stat().st_size)
+    data = bytearray(data_file.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    data_file.write_bytes(bytes(data))
+    store = CheckpointStore(tmp_path, keep=3)
+    with pytest.warns(UserWarning, match="checkpoints/2 is damaged \\(ChecksumError"):
+        step, state, best, restored_meta = store.restore_latest(tree, tree["w"])
+    store.close()
+    assert step == 1 and restored_meta == meta  # the checksums are not part of the meta
+    _assert_bits_equal(state, tree)
+    assert (tmp_path / "set_aside" / "checkpoints" / "2").is_dir()

@@ -90,6 +90,33 @@ def test_evaluate_and_render_a_trained_run(trained, tmp_path, capsys):
     assert not (tmp_path / "x.gif").exists() and not (tmp_path / "y.gif").exists()
 
 
+def test_ctrl_c_says_how_to_continue_and_warnings_are_one_line(trained, monkeypatch, capsys):
+    import warnings
+
+    import modqn.runner as runner
+    from modqn.checkpoint import RunWarning
+
+    def interrupted(*args, **kwargs):
+        warnings.warn("checkpoint x is damaged", RunWarning, stacklevel=1)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "train_run", interrupted)
+    assert main(["train", "--resume", str(trained), "--no-progress"]) == 130
+    err = capsys.readouterr().err
+    hint = f"its last complete checkpoint is kept: continue with modqn train --resume {trained}"
+    assert f"modqn train: interrupted; {hint}" in err and "Traceback" not in err
+    assert "modqn: warning: checkpoint x is damaged\n" in err and "warnings.warn" not in err
+
+
+def test_version_and_resume_with_another_out(trained, tmp_path, capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.startswith("modqn ")
+    other = tmp_path / "other"
+    assert main(["train", "--resume", str(trained), "--out", str(other), "--no-progress"]) == 2
+    assert "a resumed run stays in its folder" in capsys.readouterr().err
+    assert not other.exists()
+
+
 def test_bad_flag_fails_before_any_work(tmp_path):
     out = tmp_path / "bad"
     with pytest.raises(SystemExit) as exit_info:

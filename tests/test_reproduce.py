@@ -122,3 +122,12 @@ def test_module_swap_takes_the_other_runs_module(reproduced):
     assert out["variants"]["dv"] == explicit
     own = evaluate_runs([reproduced / "dv"], episodes=2, json=True)
     assert own["variants"]["dv"][0] != explicit[0]  # fc's module plays at (1, 1, 1)
+
+
+def test_reproduce_refuses_bad_settings_before_any_work(tmp_path):
+    with pytest.raises(ConfigError, match="episodes: must be positive, got 0"):
+        reproduce("smoke", seeds=2, out=tmp_path / "r", episodes=0, progress=False)
+    assert not (tmp_path / "r").exists()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match="is a file, not a folder"):
+        reproduce("smoke", seeds=2, out=tmp_path / "file", progress=False)

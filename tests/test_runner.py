@@ -165,6 +165,51 @@ def test_existing_folder_is_never_overwritten_without_a_flag(full_run):
     assert (full_run / "metrics.csv").read_text() == before
 
 
+def test_a_run_is_never_shortened_and_a_file_is_not_a_run_folder(full_run, tmp_path):
+    before = (full_run / "metrics.csv").read_text()
+    with pytest.raises(
+        ConfigError, match="total_steps 200 is below the 400 steps the run has done"
+    ):
+        train_run(_with_steps(200), full_run, seeds=2, resume=True, progress=False)
+    assert (full_run / "metrics.csv").read_text() == before
+    (tmp_path / "episode.mp4").write_text("not a run")
+    for force in (False, True):
+        with pytest.raises(ConfigError, match="episode.mp4 is a file, not a run folder"):
+            train_run(CONFIG, tmp_path / "episode.mp4", force=force, progress=False)
+    assert (tmp_path / "episode.mp4").read_text() == "not a run"
+    with pytest.raises(ConfigError, match="out: cannot create the folder"):
+        train_run(CONFIG, tmp_path / "episode.mp4" / "run", progress=False)
+
+
+def test_a_diverged_training_stops_and_keeps_its_good_checkpoints(tmp_path, monkeypatch):
+    import modqn.runner as runner
+
+    compiled = runner.compiled_trainer
+
+    def poisoned(config):  # seed 1's parameters become NaN in the third chunk
+        init, run_chunk = compiled(config)
+
+        def chunk(state, t0):
+            state, metrics = run_chunk(state, t0)
+            if int(t0) == 2 * CONFIG.train.chunk_steps:
+                params = jax.tree.map(lambda x: x.at[1].set(jnp.nan), state.learner.params)
+                state = state.replace(learner=state.learner.replace(params=params))
+            return state, metrics
+
+        return init, chunk
+
+    monkeypatch.setattr(runner, "compiled_trainer", poisoned)
+    run = tmp_path / "diverged"
+    with pytest.raises(
+        RunError, match=r"seed\(s\) \[1\] have non-finite parameters after step 300"
+    ):
+        train_run(CONFIG, run, seeds=2, progress=False)
+    assert _checkpoint_steps(run) == [100, 200]  # nothing of the poisoned chunk was saved
+    info = json.loads((run / "run.json").read_text())
+    assert info["status"] == "diverged" and info["steps_done"] == 200
+    assert all(np.isfinite(x).all() for x in _leaves(load_run(run, "last").params))
+
+
 def test_force_refuses_a_folder_that_is_not_a_run(tmp_path):
     (tmp_path / "notes.txt").write_text("keep me")
     with pytest.raises(ConfigError, match="not a modqn run"):

@@ -57,3 +57,11 @@ def test_mp4_and_bad_suffix(tmp_path):
         render_episode(fake_run(), (1, 1, 1), tmp_path / "ep.avi")
     with pytest.raises(ConfigError, match="seed_index"):
         render_episode(fake_run(), (1, 1, 1), tmp_path / "ep.gif", seed_index=5)
+    with pytest.raises(ConfigError, match="max_steps: must be positive, got 0"):
+        render_episode(fake_run(), (1, 1, 1), tmp_path / "ep.gif", max_steps=0)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match="out: cannot create the folder"):
+        render_episode(fake_run(), (1, 1, 1), tmp_path / "file" / "ep.gif")
+    with pytest.raises(ConfigError, match="is a folder, not a video file"):
+        (tmp_path / "dir.gif").mkdir()
+        render_episode(fake_run(), (1, 1, 1), tmp_path / "dir.gif")

@@ -14,10 +14,9 @@ Orbax writes each checkpoint into a temporary folder and renames it when complet
 interrupted save never touches the previous checkpoint; a checkpoint that fails to restore is
 reported by path and the previous one is used instead.
 
-Trees are saved packed: one flat array per dtype (`pack_tree`), since Orbax's cost is per
-array (about 3 ms each here) and a training state has some 240 of them. Checkpoints written
-before packing (items `state` and `params` instead of `packed_state` and `packed_params`)
-still restore.
+Trees are saved packed (`modqn.packed`: one flat array per dtype, with checksums that a
+restore compares). Checkpoints written before packing (items `state` and `params` instead of
+`packed_state` and `packed_params`) or before checksums still restore.
 """
 
 from __future__ import annotations
@@ -26,18 +25,18 @@ import functools
 import json
 import logging
 import os
+import sys
 import warnings
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import jax
-import numpy as np
 import orbax.checkpoint as ocp
 
 from modqn.config import Config, ConfigError, check_objectives
-from modqn.tree import default_device, device_of
+from modqn.packed import checksums, pack_tree, packed_like, unpack_tree, verify_checksums
+from modqn.tree import device_of
 
 RUN_FORMAT = "modqn-run"
 RUN_VERSION = 1
@@ -45,6 +44,11 @@ RUN_VERSION = 1
 
 class RunError(ValueError):
     """A run folder is missing, foreign, incomplete or damaged; the message names the path."""
+
+
+class RunWarning(UserWarning):
+    """A run folder needed a fallback: a damaged checkpoint skipped, best params standing in,
+    checkpoints set aside. The message names the path."""
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,16 @@ def write_json_atomic(path: Path, data: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2))
     os.replace(tmp, path)
+
+
+def make_folder(path: Path, what: str) -> Path:
+    """Create folder `path` (and its parents), or a ConfigError naming `what` and the path."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"{what}: cannot create the folder {path} ({error.strerror})") from error
+    return path
 
 
 def read_run_info(path: Path, check_seeds: bool = True) -> dict:
@@ -127,74 +141,31 @@ def _abstract(tree):
     return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
 
 
-def _is_key(leaf) -> bool:
-    return jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)
+def _ignore_closed_event_loop() -> None:
+    """Drop the "Event loop is closed" errors a failed Orbax restore leaves behind: its
+    pending reads finish after its event loop has closed, and Python would print each as an
+    unraisable exception's traceback after the damage was already reported in one line."""
+    previous = sys.unraisablehook
+    if getattr(previous, "modqn_quiet", False):
+        return
+
+    def hook(unraisable) -> None:
+        error = unraisable.exc_value
+        if not (isinstance(error, RuntimeError) and str(error) == "Event loop is closed"):
+            previous(unraisable)
+
+    hook.modqn_quiet = True
+    sys.unraisablehook = hook
 
 
-def _host_leaves(tree) -> list[np.ndarray]:
-    """The leaves as host arrays; typed PRNG keys by their key data."""
-    return [np.asarray(jax.random.key_data(x) if _is_key(x) else x) for x in jax.tree.leaves(tree)]
+CHECKSUMS = "checksums"
+"""The meta key of the packed arrays' checksums: {item: {array name: CRC-32}}."""
 
 
-def _leaf_specs(like) -> list[tuple[tuple[int, ...], np.dtype]]:
-    """(shape, dtype) of each leaf as `pack_tree` stores it: typed keys as their key data."""
-    specs = []
-    for leaf in jax.tree.leaves(like):
-        stored = jax.eval_shape(jax.random.key_data, leaf) if _is_key(leaf) else leaf
-        specs.append((tuple(stored.shape), np.dtype(stored.dtype)))
-    return specs
-
-
-def pack_tree(tree) -> dict[str, np.ndarray]:
-    """Every leaf of `tree`, flattened and concatenated in pytree order, one array per dtype
-    (named by the dtype, in order of first appearance). Bit for bit: `unpack_tree` undoes it."""
-    groups: dict[str, list[np.ndarray]] = {}
-    for leaf in _host_leaves(tree):
-        groups.setdefault(leaf.dtype.name, []).append(leaf.reshape(-1))
-    return {name: np.concatenate(parts) for name, parts in groups.items()}
-
-
-def _packed_sizes(specs) -> dict[str, tuple[int, np.dtype]]:
-    """{dtype name: (elements, dtype)} of the arrays `pack_tree` makes from leaves `specs`."""
-    sizes: dict[str, tuple[int, np.dtype]] = {}
-    for shape, dtype in specs:
-        count, _ = sizes.get(dtype.name, (0, dtype))
-        sizes[dtype.name] = (count + int(np.prod(shape, dtype=np.int64)), dtype)
-    return sizes
-
-
-def _packed_like(like) -> dict[str, jax.ShapeDtypeStruct]:
-    sizes = _packed_sizes(_leaf_specs(like))
-    return {name: jax.ShapeDtypeStruct((n,), dtype) for name, (n, dtype) in sizes.items()}
-
-
-def unpack_tree(packed: Mapping[str, Any], like, device=None):
-    """The tree `pack_tree` packed, with the structure, shapes and dtypes of `like` (arrays or
-    shape-dtype structs; typed PRNG keys must be arrays, whose implementation is reused), on
-    `device` (default: JAX's default device), committed to it."""
-    host = {name: np.asarray(array) for name, array in packed.items()}
-    specs = _leaf_specs(like)
-    expected = {name: n for name, (n, _) in _packed_sizes(specs).items()}
-    if _sizes(host) != expected:
-        raise ValueError(f"packed arrays of sizes {_sizes(host)}, expected {expected}")
-    starts = dict.fromkeys(host, 0)
-    leaves, treedef = jax.tree.flatten(like)
-    out = []
-    for shape, dtype in specs:
-        n, start = int(np.prod(shape, dtype=np.int64)), starts[dtype.name]
-        starts[dtype.name] = start + n
-        out.append(host[dtype.name][start : start + n].reshape(shape))
-    device = default_device() if device is None else device
-    out = jax.device_put(out, device)
-    out = [
-        jax.random.wrap_key_data(x, impl=jax.random.key_impl(leaf)) if _is_key(leaf) else x
-        for x, leaf in zip(out, leaves, strict=True)
-    ]
-    return jax.tree.unflatten(treedef, out)
-
-
-def _sizes(host: Mapping[str, np.ndarray]) -> dict[str, int]:
-    return {name: len(array) for name, array in host.items()}
+def _save_args(items: dict[str, dict], meta: dict) -> ocp.args.Composite:
+    sums = {item: checksums(packed) for item, packed in items.items()}
+    saves = {item: ocp.args.StandardSave(packed) for item, packed in items.items()}
+    return ocp.args.Composite(**saves, meta=ocp.args.JsonSave({**meta, CHECKSUMS: sums}))
 
 
 class CheckpointStore:
@@ -210,46 +181,38 @@ class CheckpointStore:
         self.best = _manager(self.run_dir / "best", keep + 1, read_only)
 
     def save(self, step: int, state, params, best_params, meta: dict) -> None:
-        """Save the training state and the best params at `step` (both atomic)."""
-        self.best.save(
-            step,
-            args=ocp.args.Composite(
-                packed_params=ocp.args.StandardSave(pack_tree(best_params)),
-                meta=ocp.args.JsonSave(meta),
-            ),
-            force=True,
-        )
-        self.periodic.save(
-            step,
-            args=ocp.args.Composite(
-                packed_state=ocp.args.StandardSave(pack_tree(state)),
-                packed_params=ocp.args.StandardSave(pack_tree(params)),
-                meta=ocp.args.JsonSave(meta),
-            ),
-            force=True,
-        )
+        """Save the training state and the best params at `step` (both atomic), each packed
+        array with its checksum in the checkpoint's meta."""
+        best = {"packed_params": pack_tree(best_params)}
+        self.best.save(step, args=_save_args(best, meta), force=True)
+        periodic = {"packed_state": pack_tree(state), "packed_params": pack_tree(params)}
+        self.periodic.save(step, args=_save_args(periodic, meta), force=True)
 
     def _restore(self, manager, step: int, trees: dict[str, Any], meta: bool = False) -> dict:
         """The items `trees` names ({'state' or 'params': a tree like it}) of checkpoint
-        `step`, packed or (checkpoints written before packing) not; with `meta`, its meta."""
+        `step`, packed or (checkpoints written before packing) not; with `meta`, its meta
+        (without the checksums, which are compared here: ChecksumError if they differ)."""
         folder = Path(manager.directory) / str(step)
         unpacked = {name: (folder / name).exists() for name in trees}
         args = {
             (name if unpacked[name] else f"packed_{name}"): ocp.args.StandardRestore(
-                _abstract(like) if unpacked[name] else _packed_like(like)
+                _abstract(like) if unpacked[name] else packed_like(like)
             )
             for name, like in trees.items()
         }
-        if meta:
-            args["meta"] = ocp.args.JsonRestore()
+        args["meta"] = ocp.args.JsonRestore()
         restored = manager.restore(step, args=ocp.args.Composite(**args))
-        out = {
-            name: restored[name]
-            if unpacked[name]
-            else unpack_tree(restored[f"packed_{name}"], like, device_of(like))
-            for name, like in trees.items()
-        }
-        return out | ({"meta": dict(restored["meta"])} if meta else {})
+        saved_meta = dict(restored["meta"])
+        sums = saved_meta.pop(CHECKSUMS, {})  # none in checkpoints written before checksums
+        out = {}
+        for name, like in trees.items():
+            if unpacked[name]:
+                out[name] = restored[name]
+                continue
+            item = f"packed_{name}"
+            verify_checksums(restored[item], sums.get(item, {}), str(folder / item))
+            out[name] = unpack_tree(restored[item], like, device_of(like))
+        return out | ({"meta": saved_meta} if meta else {})
 
     def steps(self) -> list[int]:
         return sorted(self.periodic.all_steps())
@@ -276,12 +239,15 @@ class CheckpointStore:
                     warnings.warn(
                         f"{self.run_dir / 'best'} has no best params up to step {step}; the "
                         f"params of checkpoint {step} stand in, and model selection starts again",
+                        RunWarning,
                         stacklevel=2,
                     )
             except Exception as error:  # noqa: BLE001 - any failure means this step is unusable
+                _ignore_closed_event_loop()
                 warnings.warn(
                     f"checkpoint {self.run_dir / 'checkpoints' / str(step)} is damaged "
                     f"({type(error).__name__}: {error}); trying the one before it, if any",
+                    RunWarning,
                     stacklevel=2,
                 )
                 continue
@@ -313,6 +279,7 @@ class CheckpointStore:
             warnings.warn(
                 f"resuming from step {step}: moved {', '.join(moved)} to "
                 f"{self.run_dir / 'set_aside'}",
+                RunWarning,
                 stacklevel=3,
             )
             self.periodic.reload()
@@ -336,9 +303,11 @@ class CheckpointStore:
             try:
                 params = self._restore(manager, step, {"params": params_like})["params"]
             except Exception as error:  # noqa: BLE001
+                _ignore_closed_event_loop()
                 warnings.warn(
                     f"checkpoint {folder / str(step)} is damaged ({type(error).__name__}: "
                     f"{error}); falling back to the previous one",
+                    RunWarning,
                     stacklevel=2,
                 )
                 continue

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -70,7 +71,7 @@ class EvaluateArgs:
     """Run folders (one or many, either variant)."""
     priorities: str | None = None
     """One priority vector, e.g. 0.5,0.3,0.2 (a zero switches that module off)."""
-    priority_sets: Literal["paper"] | None = "paper"
+    priority_sets: Literal["paper"] = "paper"
     """The paper's ten priority sets (used unless --priorities is given)."""
     episodes: int | None = None
     """Episodes per model and priority set (default: the run's eval.episodes)."""
@@ -166,16 +167,25 @@ def _train(argv: list[str]) -> None:
     )
     from modqn.runner import train_run
 
+    if args.resume and args.out and args.out.resolve() != args.resume.resolve():
+        raise ConfigError(
+            f"--out {args.out}: a resumed run stays in its folder; give --resume alone"
+        )
     out = args.resume or args.out or Path("runs") / f"{config.preset}-{args.variant}"
-    path = train_run(
-        config,
-        out,
-        seeds=args.seeds,
-        seed=args.seed,
-        resume=args.resume is not None,
-        force=args.force,
-        progress=args.progress,
-    )
+    try:
+        path = train_run(
+            config,
+            out,
+            seeds=args.seeds,
+            seed=args.seed,
+            resume=args.resume is not None,
+            force=args.force,
+            progress=args.progress,
+        )
+    except KeyboardInterrupt:
+        raise Interrupted(
+            f"its last complete checkpoint is kept: continue with modqn train --resume {out}"
+        ) from None
     print(f"run written to {path}")
 
 
@@ -202,14 +212,19 @@ def _reproduce(argv: list[str]) -> None:
     from modqn.reproduce import reproduce
 
     out = args.out or Path("runs") / f"reproduce-{args.preset}"
-    reproduce(
-        args.preset,
-        seeds=args.seeds,
-        out=out,
-        episodes=args.episodes,
-        progress=args.progress,
-        parallel=args.parallel,
-    )
+    try:
+        reproduce(
+            args.preset,
+            seeds=args.seeds,
+            out=out,
+            episodes=args.episodes,
+            progress=args.progress,
+            parallel=args.parallel,
+        )
+    except KeyboardInterrupt:
+        raise Interrupted(
+            f"the runs' last complete checkpoints are kept: the same command continues ({out})"
+        ) from None
 
 
 def _render(argv: list[str]) -> None:
@@ -261,8 +276,38 @@ HANDLERS = {
 }
 
 
+class Interrupted(Exception):
+    """Ctrl-C during a command; the message says what was kept and how to continue."""
+
+
+def _one_line_warnings(own: type[Warning]):
+    """A `warnings.showwarning` that prints warnings of category `own` (modqn's notices about a
+    run folder) as one line, without the source line; others as Python does."""
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if issubclass(category, own):
+            print(f"modqn: warning: {message}", file=sys.stderr if file is None else file)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    return show, default
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("modqn")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def _usage() -> str:
-    lines = ["usage: modqn COMMAND [options]   (modqn COMMAND --help for its options)", ""]
+    lines = [
+        "usage: modqn COMMAND [options]   (modqn COMMAND --help for its options; --version)",
+        "",
+    ]
     lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -272,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        print(f"modqn {_version()}")
+        return 0
     command, rest = argv[0], argv[1:]
     if command not in HANDLERS:
         print(f"modqn: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
@@ -279,14 +327,23 @@ def main(argv: list[str] | None = None) -> int:
     from modqn.parallel import WorkerError, use_one_core_xla_flags
 
     use_one_core_xla_flags()  # before anything starts JAX's backend
-    from modqn.checkpoint import RunError
+    from modqn.checkpoint import RunError, RunWarning
     from modqn.play import PlayError
 
+    warnings.showwarning, default_show = _one_line_warnings(RunWarning)
     try:
         HANDLERS[command](rest)
     except (ConfigError, RunError, PlayError, WorkerError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
+    except Interrupted as interrupted:
+        print(f"modqn {command}: interrupted; {interrupted}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print(f"modqn {command}: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        warnings.showwarning = default_show
     return 0
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.config import PAPER_PRIORITY_SETS, Config
+from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.paper_results import paper_priority_sets, paper_sums
 from modqn.parallel import Job, Parallel, choose_core_groups, train_in_processes
@@ -168,15 +168,19 @@ def reproduce(
 ) -> Path:
     """Train MODQN-DV and MODQN over `seeds` seeds, evaluate under the paper's ten priority
     sets, and write tables, comparison, headline counts, MORL metrics and figures into out."""
-    from modqn.checkpoint import load_run
+    from modqn.checkpoint import load_run, make_folder
     from modqn.morl_metrics import morl_summary
     from modqn.plots import plot_decision_values, plot_training_curves
     from modqn.results import evaluate_loaded, summarise
     from modqn.video import run_trace, trace_frames, truncate_trace, write_video
 
     config = Config.preset_named(preset)
+    if episodes is not None and episodes <= 0:
+        raise ConfigError(f"episodes: must be positive, got {episodes}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"out: {out} is a file, not a folder")
+    make_folder(out, "out")
     started = time.perf_counter()
     paths, cores = train_variants(config, seeds, out, progress, parallel)
     trained = time.perf_counter()
@@ -230,6 +234,11 @@ def reproduce(
     }
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     print_reproduction(summary)
+    print(
+        f"written to {out}: tables.md, comparison.md, tables.csv, table_dv.tex, table_nodv.tex, "
+        "results.json, training_curves.png, decision_values.png, episode.gif; runs in "
+        f"{', '.join(str(p) for p in paths.values())}"
+    )
     return out
 
 
@@ -248,9 +257,10 @@ def print_reproduction(summary: dict) -> None:
             cells = [
                 f"{a:.1f} [{b:.1f}]" for a, b in zip(ours["sums"][i], paper["sums"][i], strict=True)
             ]
-            d, mark = ours["deltas"][i][3], ours["marks"][i][3]
+            d, mark, paper_d = ours["deltas"][i][3], ours["marks"][i][3], paper["deltas"][i][3]
             style = {1: "green", -1: "red"}.get(mark, "")
             delta = "---" if d is None else f"[{style}]{d:.1f}%[/{style}]" if style else f"{d:.1f}%"
+            delta += "" if paper_d is None else f" [{paper_d:.1f}%]"
             table.add_row(", ".join(f"{x:g}" for x in p), *cells, delta)
         console.print(table)
     c, pc = summary["headline_counts"]["ours"], summary["headline_counts"]["paper_numbers"]

@@ -143,7 +143,7 @@ def evaluate_runs(
             models = sum(len(r) for r in variants[variant])
             print_summary(
                 f"{names[variant]}: mean per-episode return ± std over {models} "
-                f"models, {out['episodes']} episodes each",
+                f"model{'s' if models != 1 else ''}, {out['episodes']} episodes each",
                 rows,
             )
     return out

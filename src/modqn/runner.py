@@ -64,6 +64,15 @@ def _compiled(config: Config):
     return init, run_chunk
 
 
+@jax.jit
+def finite_seeds(params) -> jax.Array:
+    """[S] bool: whether every parameter of each seed is finite (params [S, ...])."""
+    flags = [
+        jnp.all(jnp.isfinite(x).reshape(x.shape[0], -1), axis=1) for x in jax.tree.leaves(params)
+    ]
+    return jnp.all(jnp.stack(flags), axis=0)
+
+
 def check_run_args(seeds: int, resume: bool, force: bool) -> None:
     """The checks of a training call that need no files."""
     if seeds <= 0:
@@ -80,6 +89,8 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
     """
     out = Path(out)
     check_run_args(seeds, resume, force)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"out: {out} is a file, not a run folder")
     if out.exists() and any(out.iterdir()):
         if resume:
             info = ckpt.read_run_info(out)
@@ -94,13 +105,19 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                     for name, a, b in _differences(same_length, config)
                 )
                 raise ConfigError(
-                    f"--resume {out}: the run was made with a different config: {changed}; "
+                    f"resuming {out}: the run was made with a different config: {changed}; "
                     "resume with the same settings (only train.total_steps may grow)"
                 )
             if len(info["seeds"]) != seeds or info["seed"] != seed:
                 raise ConfigError(
-                    f"--resume {out}: the run has seeds {info['seeds']} (base {info['seed']}), "
+                    f"resuming {out}: the run has seeds {info['seeds']} (base {info['seed']}), "
                     f"not {seeds} seeds from base {seed}"
+                )
+            done = int(info.get("steps_done", 0))
+            if config.train.total_steps < done:
+                raise ConfigError(
+                    f"resuming {out}: train.total_steps {config.train.total_steps} is below the "
+                    f"{done} steps the run has done (it may only grow)"
                 )
             return True
         if not force:
@@ -116,6 +133,11 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
         shutil.rmtree(out)
     elif resume:
         raise ConfigError(f"--resume {out}: no run there to resume")
+    for above in out.absolute().parents:  # the folder is created by the caller, when it starts
+        if above.exists():
+            if not above.is_dir():
+                raise ConfigError(f"out: cannot create the folder {out} ({above} is a file)")
+            break
     return False
 
 
@@ -245,7 +267,7 @@ def train_run(
         # Loaded before the folder is touched: a bad source never costs an existing run.
         modules = initial_modules(config, seeds, replacing=out if force else None)
     resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
-    out.mkdir(parents=True, exist_ok=True)
+    ckpt.make_folder(out, "out")
     seed_ids = list(range(seed, seed + seeds))
     info = {
         "format": ckpt.RUN_FORMAT,
@@ -288,6 +310,16 @@ def train_run(
         while step < tc.total_steps:
             started = time.perf_counter()
             state, metrics = run_chunk(state, jnp.int32(step))
+            finite = np.asarray(finite_seeds(state.learner.params))
+            if not finite.all():  # nothing of this chunk is kept: the checkpoints stay good
+                info["status"] = "diverged"
+                ckpt.write_json_atomic(out / "run.json", info)
+                bad = [seed_ids[i] for i in np.flatnonzero(~finite)]
+                kept = f"the checkpoints up to step {step} are kept" if step else "nothing saved"
+                raise ckpt.RunError(
+                    f"{out}: training diverged: seed(s) {bad} have non-finite parameters after "
+                    f"step {step + tc.chunk_steps}; {kept} (a smaller train.learning_rate may help)"
+                )
             new_rows = episode_rows(metrics, step, tc.num_envs, seed_ids, counts)
             step += tc.chunk_steps
             with open(metrics_path, "a", newline="") as f:

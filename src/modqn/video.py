@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from modqn.checkpoint import make_folder
 from modqn.config import ConfigError, check_priorities
 from modqn.env.viewer import compose_frame
 from modqn.evaluation import Trace, trace_episode
@@ -82,16 +84,22 @@ def write_video(frames: list[np.ndarray], out: Path, fps: int = 20) -> Path:
             out, save_all=True, append_images=images[1:], duration=max(1, round(1000 / fps)), loop=0
         )
     else:
-        with imageio.get_writer(
-            out,
-            format="FFMPEG",
-            fps=fps,
-            codec="libx264",
-            macro_block_size=2,
-            pixelformat="yuv420p",
-        ) as writer:
-            for frame in frames:
-                writer.append_data(frame)
+        # imageio starts ffmpeg with fork and exec at once, which is safe beside JAX's threads
+        # (Python warns about any fork in a multithreaded process).
+        with warnings.catch_warnings():
+            warnings.filterwarnings(
+                "ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning
+            )
+            with imageio.get_writer(
+                out,
+                format="FFMPEG",
+                fps=fps,
+                codec="libx264",
+                macro_block_size=2,
+                pixelformat="yuv420p",
+            ) as writer:
+                for frame in frames:
+                    writer.append_data(frame)
     return out
 
 
@@ -109,6 +117,11 @@ def render_episode(
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise ConfigError(f"out: video must end in .mp4 or .gif, got {out.name!r}")
+    if max_steps <= 0:
+        raise ConfigError(f"max_steps: must be positive, got {max_steps}")
+    if out.is_dir():
+        raise ConfigError(f"out: {out} is a folder, not a video file")
+    make_folder(out.parent, "out")  # before the episode is played
     priorities = (1.0, 1.0, 1.0) if priorities is None else priorities
     trace = run_trace(run, priorities, seed_index, episode, max_steps)
     return write_video(trace_frames(trace, size), out, fps)

@@ -1,0 +1,111 @@
+"""Trees packed for checkpoints: every leaf flattened into one array per dtype, with checksums.
+
+Orbax's cost is per array (about 3 ms each) and a training state has some 240 of them, so
+checkpoints store a tree as a few flat arrays (`pack_tree`, undone bit for bit by
+`unpack_tree`). Orbax checks a checkpoint's structure but not its bytes: `checksums` of the
+packed arrays are saved beside them and compared on restore (`verify_checksums`), so a file
+whose bytes changed on disk is reported as damaged instead of restoring wrong numbers.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import numpy as np
+
+from modqn.tree import default_device
+
+
+class ChecksumError(ValueError):
+    """A packed array's bytes are not the ones that were saved."""
+
+
+def checksums(packed: Mapping[str, np.ndarray]) -> dict[str, int]:
+    """CRC-32 of each packed array's bytes, by array name."""
+    return {name: zlib.crc32(np.ascontiguousarray(a).view(np.uint8)) for name, a in packed.items()}
+
+
+def verify_checksums(packed: Mapping[str, Any], expected: Mapping[str, int], what: str) -> None:
+    """Raise ChecksumError naming `what` and the array when `packed` is not what was saved."""
+    host = {name: np.asarray(array) for name, array in packed.items()}
+    actual = checksums(host)
+    for name, value in expected.items():
+        if actual.get(name) != value:
+            raise ChecksumError(
+                f"{what}: the {name} array's bytes differ from those saved (checksum "
+                f"{actual.get(name)} against {value}): the file was changed or damaged on disk"
+            )
+
+
+def _is_key(leaf) -> bool:
+    return jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)
+
+
+def _host_leaves(tree) -> list[np.ndarray]:
+    """The leaves as host arrays; typed PRNG keys by their key data."""
+    return [np.asarray(jax.random.key_data(x) if _is_key(x) else x) for x in jax.tree.leaves(tree)]
+
+
+def _leaf_specs(like) -> list[tuple[tuple[int, ...], np.dtype]]:
+    """(shape, dtype) of each leaf as `pack_tree` stores it: typed keys as their key data."""
+    specs = []
+    for leaf in jax.tree.leaves(like):
+        stored = jax.eval_shape(jax.random.key_data, leaf) if _is_key(leaf) else leaf
+        specs.append((tuple(stored.shape), np.dtype(stored.dtype)))
+    return specs
+
+
+def pack_tree(tree) -> dict[str, np.ndarray]:
+    """Every leaf of `tree`, flattened and concatenated in pytree order, one array per dtype
+    (named by the dtype, in order of first appearance). Bit for bit: `unpack_tree` undoes it."""
+    groups: dict[str, list[np.ndarray]] = {}
+    for leaf in _host_leaves(tree):
+        groups.setdefault(leaf.dtype.name, []).append(leaf.reshape(-1))
+    return {name: np.concatenate(parts) for name, parts in groups.items()}
+
+
+def _packed_sizes(specs) -> dict[str, tuple[int, np.dtype]]:
+    """{dtype name: (elements, dtype)} of the arrays `pack_tree` makes from leaves `specs`."""
+    sizes: dict[str, tuple[int, np.dtype]] = {}
+    for shape, dtype in specs:
+        count, _ = sizes.get(dtype.name, (0, dtype))
+        sizes[dtype.name] = (count + int(np.prod(shape, dtype=np.int64)), dtype)
+    return sizes
+
+
+def packed_like(like) -> dict[str, jax.ShapeDtypeStruct]:
+    """Shape-dtype structs of the arrays `pack_tree` makes from a tree like `like`."""
+    sizes = _packed_sizes(_leaf_specs(like))
+    return {name: jax.ShapeDtypeStruct((n,), dtype) for name, (n, dtype) in sizes.items()}
+
+
+def unpack_tree(packed: Mapping[str, Any], like, device=None):
+    """The tree `pack_tree` packed, with the structure, shapes and dtypes of `like` (arrays or
+    shape-dtype structs; typed PRNG keys must be arrays, whose implementation is reused), on
+    `device` (default: JAX's default device), committed to it."""
+    host = {name: np.asarray(array) for name, array in packed.items()}
+    specs = _leaf_specs(like)
+    expected = {name: n for name, (n, _) in _packed_sizes(specs).items()}
+    if _sizes(host) != expected:
+        raise ValueError(f"packed arrays of sizes {_sizes(host)}, expected {expected}")
+    starts = dict.fromkeys(host, 0)
+    leaves, treedef = jax.tree.flatten(like)
+    out = []
+    for shape, dtype in specs:
+        n, start = int(np.prod(shape, dtype=np.int64)), starts[dtype.name]
+        starts[dtype.name] = start + n
+        out.append(host[dtype.name][start : start + n].reshape(shape))
+    device = default_device() if device is None else device
+    out = jax.device_put(out, device)
+    out = [
+        jax.random.wrap_key_data(x, impl=jax.random.key_impl(leaf)) if _is_key(leaf) else x
+        for x, leaf in zip(out, leaves, strict=True)
+    ]
+    return jax.tree.unflatten(treedef, out)
+
+
+def _sizes(host: Mapping[str, np.ndarray]) -> dict[str, int]:
+    return {name: len(array) for name, array in host.items()}
