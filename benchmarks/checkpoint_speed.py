@@ -15,8 +15,9 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from modqn.checkpoint import CheckpointStore, pack_tree
+from modqn.checkpoint import CheckpointStore
 from modqn.config import Config
+from modqn.packed import pack_tree
 from modqn.runner import compiled_trainer
 from modqn.train import seed_keys
 

@@ -179,6 +179,10 @@ def test_a_run_is_never_shortened_and_a_file_is_not_a_run_folder(full_run, tmp_p
     assert (tmp_path / "episode.mp4").read_text() == "not a run"
     with pytest.raises(ConfigError, match="out: cannot create the folder"):
         train_run(CONFIG, tmp_path / "episode.mp4" / "run", progress=False)
+    never = CONFIG.replace(train=dataclasses.replace(CONFIG.train, learning_starts=400))
+    with pytest.raises(ConfigError, match="learning_starts: 400 is not below train.total_steps"):
+        train_run(never, tmp_path / "never", progress=False)
+    assert not (tmp_path / "never").exists()
 
 
 def test_a_diverged_training_stops_and_keeps_its_good_checkpoints(tmp_path, monkeypatch):
@@ -261,6 +265,15 @@ def test_the_shared_program_ignores_exactly_the_fields_it_drops():
     assert _lowered_chunk(host_only) == program
     read = CONFIG.replace(train=dataclasses.replace(CONFIG.train, learning_rate=1e-3))
     assert _lowered_chunk(read) != program
+
+
+def test_fresh_and_resumed_runs_share_one_compiled_chunk(full_run, tmp_path):
+    from modqn.runner import compiled_trainer
+
+    _, run_chunk = compiled_trainer(CONFIG)
+    part = train_run(_with_steps(200), tmp_path / "part", seeds=2, progress=False)
+    train_run(CONFIG, part, seeds=2, resume=True, progress=False)
+    assert run_chunk._cache_size() == 1  # every chunk of full_run, the part and its resumption
 
 
 def test_the_variant_and_the_priorities_reach_the_training_state():

@@ -161,7 +161,7 @@ def _train(argv: list[str]) -> None:
         )
     else:
         default = TrainArgs(config=Config.preset_named(known.preset or "quick"))
-    args = tyro.cli(TrainArgs, args=argv, default=default)
+    args = tyro.cli(TrainArgs, args=argv, default=default, prog="modqn train")
     config = args.config.replace(
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
     )
@@ -190,7 +190,7 @@ def _train(argv: list[str]) -> None:
 
 
 def _evaluate(argv: list[str]) -> None:
-    args = tyro.cli(EvaluateArgs, args=argv)
+    args = tyro.cli(EvaluateArgs, args=argv, prog="modqn evaluate")
     from modqn.results import evaluate_runs
 
     priorities = parse_priorities(args.priorities)
@@ -208,7 +208,7 @@ def _evaluate(argv: list[str]) -> None:
 
 
 def _reproduce(argv: list[str]) -> None:
-    args = tyro.cli(ReproduceArgs, args=argv)
+    args = tyro.cli(ReproduceArgs, args=argv, prog="modqn reproduce")
     from modqn.reproduce import reproduce
 
     out = args.out or Path("runs") / f"reproduce-{args.preset}"
@@ -228,7 +228,7 @@ def _reproduce(argv: list[str]) -> None:
 
 
 def _render(argv: list[str]) -> None:
-    args = tyro.cli(RenderArgs, args=argv)
+    args = tyro.cli(RenderArgs, args=argv, prog="modqn render")
     from modqn.checkpoint import load_run
     from modqn.video import render_episode
 
@@ -244,7 +244,7 @@ def _render(argv: list[str]) -> None:
 
 
 def _play(argv: list[str]) -> None:
-    args = tyro.cli(PlayArgs, args=argv)
+    args = tyro.cli(PlayArgs, args=argv, prog="modqn play")
     from modqn.checkpoint import load_run
     from modqn.play import play
 
@@ -252,7 +252,7 @@ def _play(argv: list[str]) -> None:
 
 
 def _bench(argv: list[str]) -> None:
-    args = tyro.cli(BenchArgs, args=argv)
+    args = tyro.cli(BenchArgs, args=argv, prog="modqn bench")
     if args.what == "env":
         from modqn.bench.env_bench import run_env_bench
 

@@ -262,6 +262,12 @@ def train_run(
     """
     out = Path(out)
     check_run_args(seeds, resume, force)
+    tc = config.train
+    if tc.learning_starts >= tc.total_steps and len(tc.frozen) < len(OBJECTIVE_SHORT):
+        raise ConfigError(
+            f"train.learning_starts: {tc.learning_starts} is not below train.total_steps "
+            f"{tc.total_steps}, so no module would learn"
+        )
     modules = {}
     if config.train.init_modules and not resume:
         # Loaded before the folder is touched: a bad source never costs an existing run.
@@ -278,7 +284,6 @@ def train_run(
         "status": "running",
         "steps_done": 0,
     }
-    tc = config.train
     init, run_chunk = compiled_trainer(config)
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
     # the same compiled program.

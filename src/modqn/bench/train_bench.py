@@ -14,7 +14,7 @@ import json as json_module
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -121,8 +121,25 @@ def seeds_update_call(config: Config, num_seeds: int) -> Callable[[], object]:
     return lambda: update(states, batches)
 
 
-def _seeds_ms(config: Config, num_seeds: int, repeats: int) -> float:
-    return _time_ms(seeds_update_call(config, num_seeds), repeats)
+def _seeds_ms_per_seed(config: Config, counts: Sequence[int], rounds: int) -> dict[str, float]:
+    """Per-seed ms of one update of each number of vmapped seeds, measured in interleaved
+    rounds (the minimum of 3 calls per round, the median over rounds): measured one count after
+    the other, the machine's drift decided the comparison (55.0, 53.4 and 49.7 ms per seed for
+    1, 2 and 4 SAME seeds in one such run, 46.5, 48.4 and 55.8 interleaved)."""
+    calls = {n: seeds_update_call(config, n) for n in counts}
+    for call in calls.values():
+        jax.block_until_ready(call())
+        jax.block_until_ready(call())
+    times: dict[int, list[float]] = {n: [] for n in counts}
+    for _ in range(rounds):
+        for n, call in calls.items():
+            best = float("inf")
+            for _ in range(3):
+                start = time.perf_counter()
+                jax.block_until_ready(call())
+                best = min(best, time.perf_counter() - start)
+            times[n].append(best * 1e3 / n)
+    return {str(n): float(np.median(t)) for n, t in times.items()}
 
 
 def loop_timer(
@@ -258,7 +275,7 @@ def run_train_bench(
     default_name = f"{default.layout}/{default.conv}"
     ms_per_update = layouts[default_name]
     ms_in_loop = _update_in_loop_ms(base, max(3, repeats // 4))
-    per_seed = {str(s): _seeds_ms(base, s, max(3, repeats // s)) / s for s in seeds}
+    per_seed = _seeds_ms_per_seed(base, seeds, rounds=4)
     # The matmul rate drifts on a shared machine: measure it again and keep the better figure.
     peak = max(peak, matmul_gflops(repeats=repeats))
     result = {
