@@ -19,13 +19,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 
 import jax
 import numpy as np
 
 from modqn.bench.train_bench import (
     BATCH_SIZE,
+    best_ms,
     loop_timer,
     seeds_update_call,
     update_call,
@@ -39,15 +39,6 @@ CONVS = ("mixed", "lax", "im2col", "flax")
 
 def _network(padding: str, border: int, conv: str) -> Config:
     return Config(network=NetworkConfig(padding=padding, border=border, conv=conv))
-
-
-def _best_of_3_ms(call) -> float:
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        jax.block_until_ready(call())
-        best = min(best, time.perf_counter() - start)
-    return best * 1e3
 
 
 def updates(rounds: int) -> dict:
@@ -67,7 +58,7 @@ def updates(rounds: int) -> dict:
     times = {name: [] for name in cases}
     for _ in range(rounds):
         for name, (call, per_call, _) in cases.items():
-            times[name].append(_best_of_3_ms(call) / per_call)
+            times[name].append(best_ms(call) / per_call)
     rate = float(np.median(2 * 1024**3 / (np.array(times.pop("matmul")) / 1e3) / 1e9))
     result = {"jax": jax.__version__, "matmul_gflops": round(rate, 1)}
     for name, ms in times.items():

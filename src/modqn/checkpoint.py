@@ -76,6 +76,10 @@ def write_json_atomic(path: Path, data: dict) -> None:
 def make_folder(path: Path, what: str) -> Path:
     """Create folder `path` (and its parents), or a ConfigError naming `what` and the path."""
     path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(
+            f"{what}: cannot create the folder {path} ({path} is a file, not a folder)"
+        )
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:

@@ -177,10 +177,7 @@ def reproduce(
     config = Config.preset_named(preset)
     if episodes is not None and episodes <= 0:
         raise ConfigError(f"episodes: must be positive, got {episodes}")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"out: {out} is a file, not a folder")
-    make_folder(out, "out")
+    out = make_folder(Path(out), "out")
     started = time.perf_counter()
     paths, cores = train_variants(config, seeds, out, progress, parallel)
     trained = time.perf_counter()

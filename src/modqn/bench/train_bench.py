@@ -121,6 +121,16 @@ def seeds_update_call(config: Config, num_seeds: int) -> Callable[[], object]:
     return lambda: update(states, batches)
 
 
+def best_ms(call: Callable[[], object], calls: int = 3) -> float:
+    """The shortest wall time of `calls` calls of `call()` in ms (no warm-up call)."""
+    best = float("inf")
+    for _ in range(calls):
+        start = time.perf_counter()
+        jax.block_until_ready(call())
+        best = min(best, time.perf_counter() - start)
+    return best * 1e3
+
+
 def _seeds_ms_per_seed(config: Config, counts: Sequence[int], rounds: int) -> dict[str, float]:
     """Per-seed ms of one update of each number of vmapped seeds, measured in interleaved
     rounds (the minimum of 3 calls per round, the median over rounds): measured one count after
@@ -133,12 +143,7 @@ def _seeds_ms_per_seed(config: Config, counts: Sequence[int], rounds: int) -> di
     times: dict[int, list[float]] = {n: [] for n in counts}
     for _ in range(rounds):
         for n, call in calls.items():
-            best = float("inf")
-            for _ in range(3):
-                start = time.perf_counter()
-                jax.block_until_ready(call())
-                best = min(best, time.perf_counter() - start)
-            times[n].append(best * 1e3 / n)
+            times[n].append(best_ms(call) / n)
     return {str(n): float(np.median(t)) for n, t in times.items()}
 
 
