@@ -41,7 +41,13 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def plot_training_curves(runs: dict[str, list[Path]], out: Path, smoothing: int = 100) -> Path:
-    """Smoothed sum of rewards per episode, one line per run and seed, one colour per label."""
+    """`training_curves_figure`, written to `out`."""
+    return _save(training_curves_figure(runs, smoothing), out)
+
+
+def training_curves_figure(runs: dict[str, list[Path]], smoothing: int = 100):
+    """Smoothed sum of rewards per episode, one line per run and seed, one colour per label
+    (runs: label -> metrics.csv paths)."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     plotted = 0
     for k, (label, paths) in enumerate(runs.items()):
@@ -68,11 +74,17 @@ def plot_training_curves(runs: dict[str, list[Path]], out: Path, smoothing: int 
     ax.set_title("Training: sum of rewards of all objectives per episode")
     ax.grid(alpha=0.3)
     ax.legend()
-    return _save(fig, out)
+    return fig
 
 
 def plot_decision_values(trace, out: Path, title: str | None = None) -> Path:
-    """Each objective's scaled decision value d_i along an episode; markers where r_i != 0."""
+    """`decision_values_figure`, written to `out`."""
+    return _save(decision_values_figure(trace, title), out)
+
+
+def decision_values_figure(trace, title: str | None = None):
+    """Each objective's scaled decision value d_i along an episode (trace: an
+    `evaluation.Trace`), one panel per objective; markers where r_i != 0."""
     d = np.asarray(trace.decision_values)
     rewards = np.asarray(trace.rewards)
     steps = np.arange(len(d))
@@ -97,7 +109,7 @@ def plot_decision_values(trace, out: Path, title: str | None = None) -> Path:
     axes[-1].set_xlabel("step")
     p = ", ".join(f"{x:g}" for x in np.asarray(trace.priorities))
     fig.suptitle(title or f"Scaled decision values along one evaluation episode (p = {p})")
-    return _save(fig, out)
+    return fig
 
 
 def _save(fig, out: Path) -> Path:
