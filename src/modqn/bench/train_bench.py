@@ -245,6 +245,12 @@ def pinned_all_at_once(worker: str, padding: str, border: int = 0) -> list[float
         wait_or_kill(procs, 60.0)
 
 
+def efficiency(gflop_per_update: float, ms_per_update: Sequence[float], peak: float) -> float:
+    """Achieved GFLOP/s of updates running at the same time, one per entry of
+    `ms_per_update` (one process each), summed and divided by the matmul rate `peak`."""
+    return sum(gflop_per_update / (ms / 1e3) for ms in ms_per_update) / peak
+
+
 def run_train_bench(
     padding: str = "VALID",
     border: int = 0,
@@ -293,9 +299,9 @@ def run_train_bench(
         "mflop_forward_per_observation": flops / 1e6,
         "matmul_gflops": peak,
         "achieved_gflops": gflop_per_update / (ms_per_update / 1e3),
-        "efficiency": gflop_per_update / (ms_per_update / 1e3) / peak,
+        "efficiency": efficiency(gflop_per_update, [ms_per_update], peak),
         "ms_per_update_in_loop": ms_in_loop,
-        "efficiency_in_loop": gflop_per_update / (ms_in_loop / 1e3) / peak,
+        "efficiency_in_loop": efficiency(gflop_per_update, [ms_in_loop], peak),
         "layouts_ms_per_update": layouts,
         "acting_ms": _acting_ms(base, repeats),
         "seeds_ms_per_seed": per_seed,
@@ -306,7 +312,7 @@ def run_train_bench(
     pinned_loops = pinned_all_at_once("_loop_worker", padding, border)
     result["pinned_processes_ms_per_update"] = pinned_ms
     result["pinned_processes_efficiency"] = (
-        None if pinned_ms is None else sum(gflop_per_update / (ms / 1e3) for ms in pinned_ms) / peak
+        None if pinned_ms is None else efficiency(gflop_per_update, pinned_ms, peak)
     )
     result["pinned_processes_loop_env_steps_per_s"] = pinned_loops
     result["pinned_processes_total_env_steps_per_s"] = (
