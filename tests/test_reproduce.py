@@ -9,7 +9,7 @@ from modqn.checkpoint import RunError
 from modqn.config import PAPER_PRIORITY_SETS, ConfigError
 from modqn.plots import read_metrics
 from modqn.reporting import Table, headline_counts
-from modqn.reproduce import reproduce
+from modqn.reproduce import print_results, random_lines, reproduce
 from modqn.results import evaluate_loaded, evaluate_runs, summarise
 
 
@@ -46,6 +46,12 @@ def test_reproduce_writes_everything(reproduced):
     assert results["headline_counts"]["ours"] == headline_counts(*written)
     assert "\\cellcolor" in (reproduced / "table_dv.tex").read_text()
     assert len(read_metrics(reproduced / "dv" / "metrics.csv")) == 2  # one curve per seed
+    random = results["random_policy"]
+    for variant, counts in results["seeds_beating_random"].items():  # recounted per seed
+        seeds = np.array(results["per_seed_mean_returns"][variant])[:, 0]  # at (1, 1, 1)
+        assert counts == {
+            o: int((seeds[:, i] > random[o]).sum()) for i, o in enumerate(random) if o != "total"
+        }
     for variant, use_dv in (("dv", True), ("nodv", False)):  # each folder trained its variant
         config = json.loads((reproduced / variant / "config.json").read_text())
         assert config["train"]["decision_values"] is use_dv, variant
@@ -131,3 +137,35 @@ def test_reproduce_refuses_bad_settings_before_any_work(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(ConfigError, match="is a file, not a folder"):
         reproduce("smoke", seeds=2, out=tmp_path / "file", progress=False)
+
+
+def test_random_lines_name_each_objective_that_is_not_better_and_count_seeds():
+    random = {"ca": -600.0, "fc": 8.0, "rg": -44.0, "total": -636.0}
+    sums = {"dv": [[-50.0, 30.0, -30.0, -50.0]], "nodv": [[-80.0, 15.0, -49.4, -114.4]]}
+    summary = {
+        "seeds": 3,
+        "random_policy": random,
+        "tables": {v: {"sums": s} for v, s in sums.items()},
+        "seeds_beating_random": {
+            "dv": {"ca": 3, "fc": 3, "rg": 3},
+            "nodv": {"ca": 3, "fc": 3, "rg": 2},
+        },
+    }
+    dv, nodv = random_lines(summary)
+    assert dv == (
+        "MODQN-DV against a uniformly random policy at (1, 1, 1): ca -50.0 against -600.0 "
+        "(better, 3 of 3 seeds); fc 30.0 against 8.0 (better, 3 of 3 seeds); rg -30.0 against "
+        "-44.0 (better, 3 of 3 seeds)"
+    )
+    assert nodv.endswith("rg -49.4 against -44.0 (NOT better, 2 of 3 seeds)")
+    # A results.json written before the per-seed counts: the lines without them.
+    del summary["seeds_beating_random"]
+    assert random_lines(summary)[1].endswith("rg -49.4 against -44.0 (NOT better)")
+
+
+def test_the_terminal_summary_ends_with_the_random_policy_check(reproduced, capsys):
+    print_results(reproduced)
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-2].startswith("MODQN-DV against a uniformly random policy at (1, 1, 1): ca ")
+    assert lines[-1].startswith("MODQN against a uniformly random policy at (1, 1, 1): ca ")
+    assert "of 2 seeds)" in lines[-1]

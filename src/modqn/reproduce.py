@@ -102,6 +102,31 @@ def beats_random(ours: dict[str, Table], random: np.ndarray) -> dict[str, dict[s
     }
 
 
+def seeds_beating_random(per_model: dict[str, np.ndarray], random: np.ndarray) -> dict:
+    """Per variant and objective: how many seeds' (1, 1, 1) mean return is above the random
+    policy's; per_model[v] [S, P, O], the first priority set (1, 1, 1)."""
+    return {
+        v: {o: int((m[:, 0, i] > random[i]).sum()) for i, o in enumerate(OBJECTIVE_SHORT)}
+        for v, m in per_model.items()
+    }
+
+
+def random_lines(summary: dict) -> list[str]:
+    """One line per variant: its (1, 1, 1) returns against the random policy's, per objective,
+    with the number of seeds that beat it (results.json written before that count: without)."""
+    random, per_seed = summary["random_policy"], summary.get("seeds_beating_random", {})
+    lines = []
+    for v, name in VARIANTS.items():
+        cells = []
+        for i, o in enumerate(OBJECTIVE_SHORT):
+            ours = summary["tables"][v]["sums"][0][i]
+            word = "better" if ours > random[o] else "NOT better"
+            seeds = f", {per_seed[v][o]} of {summary['seeds']} seeds" if v in per_seed else ""
+            cells.append(f"{o} {ours:.1f} against {random[o]:.1f} ({word}{seeds})")
+        lines.append(f"{name} against a uniformly random policy at (1, 1, 1): " + "; ".join(cells))
+    return lines
+
+
 def random_markdown(ours: dict[str, Table], random: np.ndarray, verdict: dict) -> str:
     header = "| policy (p = 1, 1, 1) | ca | fc | rg | total |\n|---|---|---|---|---|\n"
     rows = ["| uniformly random | " + " | ".join(f"{x:.1f}" for x in random) + " |"]
@@ -222,6 +247,7 @@ def reproduce(
         "headline_counts": counts,
         "random_policy": dict(zip((*OBJECTIVE_SHORT, "total"), random.tolist(), strict=True)),
         "beats_random_at_baseline_priorities": versus_random,
+        "seeds_beating_random": seeds_beating_random(per_model, random),
         "morl": morl,
         "seconds": {
             "train": round(trained - started, 1),
@@ -268,6 +294,8 @@ def print_reproduction(summary: dict) -> None:
         f"{c['top_priority_better_with_dv']} of {c['single_top_priority_cases']} "
         f"(paper: {pc['top_priority_better_with_dv']} of {pc['single_top_priority_cases']})"
     )
+    if "random_policy" in summary:
+        console.print("\n".join(random_lines(summary)), highlight=False, soft_wrap=True)
 
 
 def print_results(out: Path) -> None:
