@@ -87,6 +87,29 @@ def test_evaluate_runs(reproduced, capsys):
     assert len(paper_sets["variants"]["nodv"]) == 10
 
 
+def test_evaluate_runs_against_the_random_policy(reproduced, capsys):
+    runs = [reproduced / "dv", reproduced / "nodv"]
+    out = evaluate_runs(runs, episodes=2, random=True)
+    results = json.loads((reproduced / "results.json").read_text())
+    # The same layouts and episodes as the reproduction's: the same models' and random figures.
+    assert out["random_policy"] == pytest.approx(results["random_policy"])
+    for variant in ("dv", "nodv"):
+        np.testing.assert_allclose(
+            out["per_model"][variant], results["per_seed_mean_returns"][variant], atol=1e-4
+        )
+    printed = capsys.readouterr().out
+    ca = results["random_policy"]["ca"]
+    assert f"Models better than a uniformly random policy (ca {ca:.1f}," in printed
+    # Row (1, 1, 1) of each variant, its counts recomputed from the per-model returns.
+    rows = [line for line in printed.splitlines() if "│ 1, 1, 1 " in line and " of 2 " in line]
+    assert len(rows) == 2
+    for variant, row in zip(("dv", "nodv"), rows, strict=True):
+        seeds = np.array(out["per_model"][variant])[:, 0]
+        random = [results["random_policy"][o] for o in ("ca", "fc", "rg")]
+        counts = [f"{int(k)} of 2" for k in (seeds > random).sum(axis=0)]
+        assert [c.strip() for c in row.split("│")[3:6]] == counts
+
+
 def test_evaluate_runs_bad_inputs(reproduced, tmp_path):
     run = [reproduced / "dv"]
     with pytest.raises(ConfigError, match="expected 3 weights"):

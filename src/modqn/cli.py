@@ -79,6 +79,8 @@ class EvaluateArgs:
     """Evaluate the best (model selection) or the last checkpoint."""
     swap: tuple[str, ...] = ()
     """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's module (1 seed: for all)."""
+    random: bool = False
+    """Also play a uniformly random policy on the same layouts, and count the models beating it."""
     json: bool = False
     """Print one JSON object instead of tables."""
 
@@ -202,6 +204,7 @@ def _evaluate(argv: list[str]) -> None:
         json=args.json,
         which=args.which,
         swaps=parse_swaps(args.swap),
+        random=args.random,
     )
     if args.json:
         print(json.dumps(result, indent=2))

@@ -83,17 +83,6 @@ def _finished(job: Job) -> bool:
     return info["status"] == "complete" and info["steps_done"] >= job.config.train.total_steps
 
 
-def random_policy_returns(config: Config, episodes: int) -> np.ndarray:
-    """Mean per-episode (ca, fc, rg, total) of a uniformly random policy on the same layouts."""
-    from modqn.evaluation import random_baseline
-
-    result = random_baseline(
-        config.network, episodes, config.eval.seed, config.eval.max_steps, config.env.to_params()
-    )
-    means = result.returns[0, 0, 0].mean(axis=0)
-    return np.append(means, means.sum())
-
-
 def beats_random(ours: dict[str, Table], random: np.ndarray) -> dict[str, dict[str, bool]]:
     """Per variant and objective: is the (1, 1, 1) row's mean return above the random policy's?"""
     return {
@@ -196,7 +185,7 @@ def reproduce(
     from modqn.checkpoint import load_run, make_folder
     from modqn.morl_metrics import morl_summary
     from modqn.plots import plot_decision_values, plot_training_curves
-    from modqn.results import evaluate_loaded, summarise
+    from modqn.results import evaluate_loaded, random_policy_returns, summarise
     from modqn.video import run_trace, trace_frames, truncate_trace, write_video
 
     config = Config.preset_named(preset)

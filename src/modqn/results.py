@@ -54,6 +54,41 @@ def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[Ev
     return results
 
 
+def random_policy_returns(config, episodes: int) -> np.ndarray:
+    """Mean per-episode (ca, fc, rg, total) of a uniformly random policy on the shared layouts
+    of `config` (a run's `Config`: its eval seed, episode length and environment)."""
+    from modqn.evaluation import random_baseline
+
+    result = random_baseline(
+        config.network, episodes, config.eval.seed, config.eval.max_steps, config.env.to_params()
+    )
+    means = result.returns[0, 0, 0].mean(axis=0)
+    return np.append(means, means.sum())
+
+
+def print_against_random(per_model: dict[str, np.ndarray], sets: np.ndarray, random) -> None:
+    """How many models of each variant beat the random policy's mean return, per objective and
+    priority set (per_model[v] [M, P, O]; random: (ca, fc, rg, total))."""
+    from rich.console import Console
+    from rich.table import Table
+
+    cells = ", ".join(
+        f"{o} {x:.1f}" for o, x in zip((*OBJECTIVE_SHORT, "total"), random, strict=True)
+    )
+    table = Table(title=f"Models better than a uniformly random policy ({cells})")
+    table.add_column("variant")
+    table.add_column("p (ca, fc, rg)")
+    for name in OBJECTIVE_SHORT:
+        table.add_column(name, justify="right")
+    names = {"dv": "MODQN-DV", "nodv": "MODQN"}
+    for variant, models in per_model.items():
+        for i, p in enumerate(sets):
+            better = (models[:, i] > np.asarray(random)[: len(OBJECTIVE_SHORT)]).sum(axis=0)
+            counts = [f"{k} of {len(models)}" for k in better]
+            table.add_row(names[variant], ", ".join(f"{x:g}" for x in p), *counts)
+    Console().print(table)
+
+
 def summarise(model_returns: np.ndarray, priority_sets: np.ndarray) -> list[dict]:
     """Per priority set: mean per-episode return of each objective and the total, and the
     spread (std over models) of each; `model_returns` [M, P, E, O] (M = runs x seeds)."""
@@ -105,15 +140,19 @@ def evaluate_runs(
     json: bool = False,
     which: str = "best",
     swaps: dict[str, Path | str] | None = None,
+    random: bool = False,
 ) -> dict:
     """Evaluate run folders; prints tables per variant (unless `json`) and returns them all.
 
     `swaps` maps an objective (ca, fc, rg) to another run folder whose module for that
-    objective replaces every evaluated run's own (modules are independent networks).
+    objective replaces every evaluated run's own (modules are independent networks). With
+    `random`, a uniformly random policy plays the same layouts too, and each variant's models
+    are counted against it.
 
     The dict: {"episodes", "eval_seed", "max_steps", "runs": [{path, variant, seeds}],
-    "variants": {variant: [rows]}} with rows as in `summarise` (spread = std over the
-    runs' seeds of that variant).
+    "variants": {variant: [rows]}, "per_model": {variant: [M, P, O] mean returns}} with rows as
+    in `summarise` (spread = std over the runs' seeds of that variant), and with `random`
+    "random_policy": {ca, fc, rg, total}.
     """
     from modqn.checkpoint import load_run
 
@@ -137,6 +176,11 @@ def evaluate_runs(
         "runs": [{"path": str(r.path), "variant": r.variant, "seeds": list(r.seeds)} for r in runs],
         "variants": {v: summarise(np.concatenate(rs), sets) for v, rs in variants.items()},
     }
+    per_model = {v: np.concatenate(rs).mean(axis=2) for v, rs in variants.items()}  # [M, P, O]
+    out["per_model"] = {v: m.round(4).tolist() for v, m in per_model.items()}
+    if random:
+        means = random_policy_returns(runs[0].config, out["episodes"])
+        out["random_policy"] = dict(zip((*OBJECTIVE_SHORT, "total"), means.tolist(), strict=True))
     if not json:
         names = {"dv": "MODQN-DV", "nodv": "MODQN"}
         for variant, rows in out["variants"].items():
@@ -146,4 +190,6 @@ def evaluate_runs(
                 f"model{'s' if models != 1 else ''}, {out['episodes']} episodes each",
                 rows,
             )
+        if random:
+            print_against_random(per_model, sets, means)
     return out
