@@ -1,0 +1,59 @@
+"""The reproduction's summary (headline counts, MORL figures, the check against a random
+policy) from the JSON of `modqn evaluate`, for runs that several `modqn train` calls trained.
+
+modqn evaluate DV_RUN [DV_RUN ...] NODV_RUN [NODV_RUN ...] --random --json > evaluation.json
+python analysis/evaluation_summary.py evaluation.json
+
+`modqn reproduce` trains all seeds of a variant in one run folder; this pools the models of
+every run folder of a variant instead (the JSON's per_model), with the same arithmetic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from modqn.env.constants import OBJECTIVE_SHORT
+from modqn.morl_metrics import morl_summary
+from modqn.reporting import headline_counts, make_table
+from modqn.reproduce import seeds_beating_random
+
+NAMES = {"dv": "MODQN-DV", "nodv": "MODQN"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("evaluation")
+    args = parser.parse_args()
+    with open(args.evaluation) as handle:
+        result = json.load(handle)
+    sets = np.array([row["priorities"] for row in next(iter(result["variants"].values()))])
+    per_model = {v: np.array(m) for v, m in result["per_model"].items()}  # [M, P, O]
+    tables = {v: make_table(NAMES[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
+    print(f"{result['episodes']} episodes per model and priority set")
+    for v, m in per_model.items():
+        cells = zip((*OBJECTIVE_SHORT, "total"), tables[v].sums[0], strict=True)
+        sums = ", ".join(f"{o} {x:.1f}" for o, x in cells)
+        print(f"{NAMES[v]}: {len(m)} models; at {sets[0].tolist()}: {sums}")
+    if set(tables) == {"dv", "nodv"} and len(sets) > 1:
+        print("headline counts:", headline_counts(tables["dv"], tables["nodv"]))
+        morl = morl_summary({v: t.sums[:, :3] for v, t in tables.items()}, sets)
+        print("MORL figures:", json.dumps(morl))
+    if "random_policy" in result:
+        random = result["random_policy"]
+        cells = ", ".join(f"{o} {random[o]:.1f}" for o in OBJECTIVE_SHORT)
+        print(f"random policy: {cells}")
+        better = seeds_beating_random(per_model, np.array([random[o] for o in OBJECTIVE_SHORT]))
+        for v, m in per_model.items():
+            counts = []
+            for i, o in enumerate(OBJECTIVE_SHORT):
+                mean = m[:, 0, i].mean()
+                word = "better" if mean > random[o] else "NOT better"
+                counts.append(f"{o} {mean:.1f} ({word}; {better[v][o]} of {len(m)} models)")
+            print(f"{NAMES[v]} against it at {sets[0].tolist()}: " + "; ".join(counts))
+
+
+if __name__ == "__main__":
+    main()
