@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from modqn.cli import main, parse_priorities
@@ -63,9 +64,11 @@ def test_train_smoke_then_refuse_to_overwrite(trained, capsys):
 def test_evaluate_and_render_a_trained_run(trained, tmp_path, capsys):
     capsys.readouterr()
     # The reproduction's evaluation shapes (the paper's ten sets, 2 episodes): one program.
-    assert main(["evaluate", str(trained), "--episodes", "2", "--json"]) == 0
+    assert main(["evaluate", str(trained), "--episodes", "2", "--random", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["episodes"] == 2 and result["runs"][0]["seeds"] == [0, 1]
+    assert set(result["random_policy"]) == {"ca", "fc", "rg", "total"}
+    assert np.shape(result["per_model"]["dv"]) == (2, len(PAPER_PRIORITY_SETS), 3)
     rows = result["variants"]["dv"]
     assert [row["priorities"] for row in rows] == [list(p) for p in PAPER_PRIORITY_SETS]
     for row in rows:  # the total is the sum of the objectives' means
