@@ -18,9 +18,8 @@ import numpy as np
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.morl_metrics import morl_summary
 from modqn.reporting import headline_counts, make_table
-from modqn.reproduce import seeds_beating_random
-
-NAMES = {"dv": "MODQN-DV", "nodv": "MODQN"}
+from modqn.reproduce import random_lines, seeds_beating_random
+from modqn.results import VARIANTS
 
 
 def main() -> None:
@@ -31,28 +30,22 @@ def main() -> None:
         result = json.load(handle)
     sets = np.array([row["priorities"] for row in next(iter(result["variants"].values()))])
     per_model = {v: np.array(m) for v, m in result["per_model"].items()}  # [M, P, O]
-    tables = {v: make_table(NAMES[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
+    tables = {v: make_table(VARIANTS[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
     print(f"{result['episodes']} episodes per model and priority set")
     for v, m in per_model.items():
         cells = zip((*OBJECTIVE_SHORT, "total"), tables[v].sums[0], strict=True)
         sums = ", ".join(f"{o} {x:.1f}" for o, x in cells)
-        print(f"{NAMES[v]}: {len(m)} models; at {sets[0].tolist()}: {sums}")
+        print(f"{VARIANTS[v]}: {len(m)} models; at {sets[0].tolist()}: {sums}")
     if set(tables) == {"dv", "nodv"} and len(sets) > 1:
         print("headline counts:", headline_counts(tables["dv"], tables["nodv"]))
         morl = morl_summary({v: t.sums[:, :3] for v, t in tables.items()}, sets)
         print("MORL figures:", json.dumps(morl))
     if "random_policy" in result:
         random = result["random_policy"]
-        cells = ", ".join(f"{o} {random[o]:.1f}" for o in OBJECTIVE_SHORT)
-        print(f"random policy: {cells}")
         better = seeds_beating_random(per_model, np.array([random[o] for o in OBJECTIVE_SHORT]))
-        for v, m in per_model.items():
-            counts = []
-            for i, o in enumerate(OBJECTIVE_SHORT):
-                mean = m[:, 0, i].mean()
-                word = "better" if mean > random[o] else "NOT better"
-                counts.append(f"{o} {mean:.1f} ({word}; {better[v][o]} of {len(m)} models)")
-            print(f"{NAMES[v]} against it at {sets[0].tolist()}: " + "; ".join(counts))
+        baseline = {v: t.sums[0] for v, t in tables.items()}
+        models = {v: len(m) for v, m in per_model.items()}
+        print("\n".join(random_lines(baseline, random, better, models, sets[0])))
 
 
 if __name__ == "__main__":

@@ -43,11 +43,10 @@ def main() -> None:
     parser.add_argument("--which", choices=("best", "last"), default="best")
     args = parser.parse_args()
     priorities = check_priorities([float(x) for x in args.priorities.split(",")])
+    scale = jax.jit(jax.vmap(jax.vmap(scale_q)))  # [O, T, A]
     for path in args.runs:
         run = load_run(path, which=args.which)
-        network = make_network(run.config.network)
-        apply = jax.jit(network.apply)
-        scale = jax.jit(jax.vmap(jax.vmap(scale_q)))
+        apply = jax.jit(make_network(run.config.network).apply)
         d_used = "" if run.config.train.decision_values else " (not used)"
         for index, seed in enumerate(run.seeds):
             params = jax.tree.map(lambda x, i=index: x[i], run.params)

@@ -164,17 +164,10 @@ def test_reproduce_refuses_bad_settings_before_any_work(tmp_path):
 
 def test_random_lines_name_each_objective_that_is_not_better_and_count_seeds():
     random = {"ca": -600.0, "fc": 8.0, "rg": -44.0, "total": -636.0}
-    sums = {"dv": [[-50.0, 30.0, -30.0, -50.0]], "nodv": [[-80.0, 15.0, -49.4, -114.4]]}
-    summary = {
-        "seeds": 3,
-        "random_policy": random,
-        "tables": {v: {"sums": s} for v, s in sums.items()},
-        "seeds_beating_random": {
-            "dv": {"ca": 3, "fc": 3, "rg": 3},
-            "nodv": {"ca": 3, "fc": 3, "rg": 2},
-        },
-    }
-    dv, nodv = random_lines(summary)
+    baseline = {"dv": [-50.0, 30.0, -30.0, -50.0], "nodv": [-80.0, 15.0, -49.4, -114.4]}
+    beating = {"dv": {"ca": 3, "fc": 3, "rg": 3}, "nodv": {"ca": 3, "fc": 3, "rg": 2}}
+    seeds = {"dv": 3, "nodv": 3}
+    dv, nodv = random_lines(baseline, random, beating, seeds)
     assert dv == (
         "MODQN-DV against a uniformly random policy at (1, 1, 1): ca -50.0 against -600.0 "
         "(better, 3 of 3 seeds); fc 30.0 against 8.0 (better, 3 of 3 seeds); rg -30.0 against "
@@ -182,8 +175,7 @@ def test_random_lines_name_each_objective_that_is_not_better_and_count_seeds():
     )
     assert nodv.endswith("rg -49.4 against -44.0 (NOT better, 2 of 3 seeds)")
     # A results.json written before the per-seed counts: the lines without them.
-    del summary["seeds_beating_random"]
-    assert random_lines(summary)[1].endswith("rg -49.4 against -44.0 (NOT better)")
+    assert random_lines(baseline, random)[1].endswith("rg -49.4 against -44.0 (NOT better)")
 
 
 def test_the_terminal_summary_ends_with_the_random_policy_check(reproduced, capsys):

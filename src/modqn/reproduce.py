@@ -30,8 +30,8 @@ from modqn.reporting import (
     to_latex,
     to_markdown,
 )
+from modqn.results import VARIANTS, models_beating_random
 
-VARIANTS = {"dv": "MODQN-DV", "nodv": "MODQN"}
 GIF_STEPS = 150
 
 
@@ -95,24 +95,32 @@ def seeds_beating_random(per_model: dict[str, np.ndarray], random: np.ndarray) -
     """Per variant and objective: how many seeds' (1, 1, 1) mean return is above the random
     policy's; per_model[v] [S, P, O], the first priority set (1, 1, 1)."""
     return {
-        v: {o: int((m[:, 0, i] > random[i]).sum()) for i, o in enumerate(OBJECTIVE_SHORT)}
-        for v, m in per_model.items()
+        v: dict(zip(OBJECTIVE_SHORT, map(int, counts[0]), strict=True))
+        for v, counts in models_beating_random(per_model, random).items()
     }
 
 
-def random_lines(summary: dict) -> list[str]:
-    """One line per variant: its (1, 1, 1) returns against the random policy's, per objective,
-    with the number of seeds that beat it (results.json written before that count: without)."""
-    random, per_seed = summary["random_policy"], summary.get("seeds_beating_random", {})
+def random_lines(
+    baseline: dict[str, list[float]],
+    random: dict[str, float],
+    beating: dict[str, dict[str, int]] | None = None,
+    seeds: dict[str, int] | None = None,
+    priorities=(1.0, 1.0, 1.0),
+) -> list[str]:
+    """One line per variant: its returns at `priorities` (baseline[v]: ca, fc, rg, ...) against
+    the random policy's, per objective, with how many of its `seeds[v]` beat it (`beating`, as
+    `seeds_beating_random`; without, as in a results.json written before that count)."""
+    at = ", ".join(f"{x:g}" for x in priorities)
     lines = []
-    for v, name in VARIANTS.items():
+    for v, returns in baseline.items():
         cells = []
-        for i, o in enumerate(OBJECTIVE_SHORT):
-            ours = summary["tables"][v]["sums"][0][i]
+        for o, ours in zip(OBJECTIVE_SHORT, returns, strict=False):
             word = "better" if ours > random[o] else "NOT better"
-            seeds = f", {per_seed[v][o]} of {summary['seeds']} seeds" if v in per_seed else ""
-            cells.append(f"{o} {ours:.1f} against {random[o]:.1f} ({word}{seeds})")
-        lines.append(f"{name} against a uniformly random policy at (1, 1, 1): " + "; ".join(cells))
+            count = f", {beating[v][o]} of {seeds[v]} seeds" if beating else ""
+            cells.append(f"{o} {ours:.1f} against {random[o]:.1f} ({word}{count})")
+        lines.append(
+            f"{VARIANTS[v]} against a uniformly random policy at ({at}): " + "; ".join(cells)
+        )
     return lines
 
 
@@ -284,7 +292,13 @@ def print_reproduction(summary: dict) -> None:
         f"(paper: {pc['top_priority_better_with_dv']} of {pc['single_top_priority_cases']})"
     )
     if "random_policy" in summary:
-        console.print("\n".join(random_lines(summary)), highlight=False, soft_wrap=True)
+        lines = random_lines(
+            {v: summary["tables"][v]["sums"][0] for v in VARIANTS},
+            summary["random_policy"],
+            summary.get("seeds_beating_random"),
+            {v: summary["seeds"] for v in VARIANTS},
+        )
+        console.print("\n".join(lines), highlight=False, soft_wrap=True)
 
 
 def print_results(out: Path) -> None:

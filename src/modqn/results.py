@@ -11,6 +11,9 @@ from modqn.config import PAPER_PRIORITY_SETS, ConfigError, check_priorities
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.evaluation import EvalResult, evaluate
 
+VARIANTS = {"dv": "MODQN-DV", "nodv": "MODQN"}
+"""The variants' names: dv, decision values on; nodv, every d_i = 1."""
+
 
 def resolve_priority_sets(priorities=None, priority_sets="paper") -> np.ndarray:
     """One vector (`priorities`) or a named collection ('paper': the paper's ten sets)."""
@@ -66,9 +69,15 @@ def random_policy_returns(config, episodes: int) -> np.ndarray:
     return np.append(means, means.sum())
 
 
+def models_beating_random(per_model: dict[str, np.ndarray], random) -> dict[str, np.ndarray]:
+    """Per variant: [P, O] how many models' mean return is above the random policy's, per
+    priority set and objective (per_model[v] [M, P, O]; random: (ca, fc, rg[, total]))."""
+    objectives = np.asarray(random)[: len(OBJECTIVE_SHORT)]
+    return {v: (models > objectives).sum(axis=0) for v, models in per_model.items()}
+
+
 def print_against_random(per_model: dict[str, np.ndarray], sets: np.ndarray, random) -> None:
-    """How many models of each variant beat the random policy's mean return, per objective and
-    priority set (per_model[v] [M, P, O]; random: (ca, fc, rg, total))."""
+    """`models_beating_random` as a terminal table (random: (ca, fc, rg, total))."""
     from rich.console import Console
     from rich.table import Table
 
@@ -80,12 +89,11 @@ def print_against_random(per_model: dict[str, np.ndarray], sets: np.ndarray, ran
     table.add_column("p (ca, fc, rg)")
     for name in OBJECTIVE_SHORT:
         table.add_column(name, justify="right")
-    names = {"dv": "MODQN-DV", "nodv": "MODQN"}
-    for variant, models in per_model.items():
-        for i, p in enumerate(sets):
-            better = (models[:, i] > np.asarray(random)[: len(OBJECTIVE_SHORT)]).sum(axis=0)
-            counts = [f"{k} of {len(models)}" for k in better]
-            table.add_row(names[variant], ", ".join(f"{x:g}" for x in p), *counts)
+    for variant, counts in models_beating_random(per_model, random).items():
+        models = len(per_model[variant])
+        for p, row in zip(sets, counts, strict=True):
+            cells = [f"{k} of {models}" for k in row]
+            table.add_row(VARIANTS[variant], ", ".join(f"{x:g}" for x in p), *cells)
     Console().print(table)
 
 
@@ -165,28 +173,28 @@ def evaluate_runs(
     if swaps:
         runs = [with_swapped_modules(run, swaps, which) for run in runs]
     results = evaluate_loaded(runs, sets, episodes)
-    variants: dict[str, list[np.ndarray]] = {}
+    by_variant: dict[str, list[np.ndarray]] = {}
     for run, result in zip(runs, results, strict=True):
-        variants.setdefault(run.variant, []).append(result.returns[0])
+        by_variant.setdefault(run.variant, []).append(result.returns[0])
+    variants = {v: np.concatenate(rs) for v, rs in by_variant.items()}  # [M, P, E, O]
     out = {
         "episodes": int(results[0].returns.shape[3]),
         "eval_seed": runs[0].config.eval.seed,
         "max_steps": runs[0].config.eval.max_steps,
         "which": which,
         "runs": [{"path": str(r.path), "variant": r.variant, "seeds": list(r.seeds)} for r in runs],
-        "variants": {v: summarise(np.concatenate(rs), sets) for v, rs in variants.items()},
+        "variants": {v: summarise(returns, sets) for v, returns in variants.items()},
     }
-    per_model = {v: np.concatenate(rs).mean(axis=2) for v, rs in variants.items()}  # [M, P, O]
+    per_model = {v: returns.mean(axis=2) for v, returns in variants.items()}  # [M, P, O]
     out["per_model"] = {v: m.round(4).tolist() for v, m in per_model.items()}
     if random:
         means = random_policy_returns(runs[0].config, out["episodes"])
         out["random_policy"] = dict(zip((*OBJECTIVE_SHORT, "total"), means.tolist(), strict=True))
     if not json:
-        names = {"dv": "MODQN-DV", "nodv": "MODQN"}
         for variant, rows in out["variants"].items():
-            models = sum(len(r) for r in variants[variant])
+            models = len(variants[variant])
             print_summary(
-                f"{names[variant]}: mean per-episode return ± std over {models} "
+                f"{VARIANTS[variant]}: mean per-episode return ± std over {models} "
                 f"model{'s' if models != 1 else ''}, {out['episodes']} episodes each",
                 rows,
             )
