@@ -1,4 +1,5 @@
-"""Pytree helpers: selection along the leading axis, work skipped unless needed, commitment."""
+"""Pytree helpers: selection along the leading axis, rows replaced a few at a time, work skipped
+unless needed, commitment."""
 
 import os
 import subprocess
@@ -9,7 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.tree import committed, default_device, device_of, skip_unless, where_leading
+from modqn.tree import (
+    committed,
+    default_device,
+    device_of,
+    skip_unless,
+    update_rows,
+    where_leading,
+)
 
 
 def _double_and_shift(carry, shift):
@@ -113,3 +121,21 @@ def test_default_device_and_commitment_follow_the_chosen_device():
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
     )
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_update_rows_replaces_exactly_the_pending_rows_whatever_the_slots():
+    carry = (jnp.arange(7.0), jnp.arange(14).reshape(7, 2))
+    pending = jnp.array([True, False, True, True, False, False, True])
+
+    def make_rows(index, take):  # new rows carry their index, negated; unused slots are junk
+        return -(index + 1.0), jnp.where(take[:, None], -jnp.stack([index, index], 1), 99)
+
+    for slots in (1, 2, 3, 7):
+        rows, pairs = jax.jit(update_rows, static_argnums=(1, 3))(pending, make_rows, carry, slots)
+        expected = np.where(pending, -(np.arange(7) + 1.0), np.arange(7.0))
+        np.testing.assert_array_equal(rows, expected)
+        np.testing.assert_array_equal(
+            pairs, np.where(pending[:, None], -np.arange(7)[:, None], np.arange(14).reshape(7, 2))
+        )
+    unchanged = jax.jit(update_rows, static_argnums=(1, 3))(jnp.zeros(7, bool), make_rows, carry, 2)
+    np.testing.assert_array_equal(unchanged[0], carry[0])

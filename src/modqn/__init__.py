@@ -9,15 +9,17 @@ def _register_envs() -> None:
         return
     specs = (
         # A vector reward: Gymnasium's passive checker expects a scalar, as in MO-Gymnasium.
-        ("cleaner-v0", "modqn.env.gym_env:CleanerEnv", True),
-        ("cleaner-sum-v0", "modqn.env.gym_env:CleanerScalarEnv", False),
+        ("cleaner-v0", "CleanerEnv", "CleanerVectorEnv", True),
+        ("cleaner-sum-v0", "CleanerScalarEnv", "CleanerScalarVectorEnv", False),
     )
-    for env_id, entry_point, disable_checker in specs:
+    for env_id, single, vector, disable_checker in specs:
         if env_id in registry:  # a reload of this module: keep the first registration
             continue
         register(
             id=env_id,
-            entry_point=entry_point,
+            entry_point=f"modqn.env.gym_env:{single}",
+            # gymnasium.make_vec(env_id, num_envs=N): N copies stepped in one jitted program.
+            vector_entry_point=f"modqn.env.gym_vector:{vector}",
             max_episode_steps=2000,
             disable_env_checker=disable_checker,
         )

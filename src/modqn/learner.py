@@ -134,5 +134,7 @@ def make_update(
 def update_target(state: LearnerState) -> LearnerState:
     """Hard target update theta^- <- theta, every K steps (section "Learning": the target
     network "is updated only each K iterations"; K = 1,000 in the table of section
-    "MODQN-DV implementation")."""
+    "MODQN-DV implementation"). K counts environment steps, as the DQN of OpenAI baselines
+    that the reference built on counts its `target_network_update_freq` (with a gradient
+    update every 4 steps, 250 updates); `train.target_update_period` sets it."""
     return state.replace(target_params=state.params)

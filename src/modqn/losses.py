@@ -39,7 +39,8 @@ def double_q_td_error(
     q_t_value: jax.Array,
     q_t_selector: jax.Array,
 ) -> jax.Array:
-    """TD error of L^Q, section "Learning", with double Q-learning (the reference).
+    """TD error of L^Q, section "Learning", with double Q-learning (section "MODQN-DV
+    implementation": "Dueling and double q-learning were used").
 
     target = r_t + discount_t * Q(s', a*; theta^-), a* = argmax_a Q(s', a; theta);
     discount_t = gamma * (1 - terminated). q_tm1, q_t_value, q_t_selector [A] -> scalar.

@@ -18,6 +18,28 @@ def where_leading(mask: jax.Array, new, old):
     return jax.tree.map(pick, new, old)
 
 
+def update_rows(pending: jax.Array, make_rows, carry, slots: int):
+    """`carry` with its rows where `pending` [B] replaced by fresh ones, `slots` rows at a time.
+
+    `make_rows(index [slots], take [slots] bool)` gives the new rows at `index` (a pytree of
+    `carry`'s structure, leaves [slots, ...]); `take` False marks a slot with no pending row,
+    whose result is discarded. The passes run inside a `lax.while_loop` only while some row is
+    pending, so the work grows with the number of pending rows, not with B.
+    """
+
+    def replace_some(loop):
+        carry, pending = loop
+        index = jnp.argsort(~pending, stable=True)[:slots]  # pending rows first
+        take = pending[index]
+        current = jax.tree.map(lambda x: x[index], carry)
+        chosen = where_leading(take, make_rows(index, take), current)
+        carry = jax.tree.map(lambda x, c: x.at[index].set(c), carry, chosen)
+        return carry, pending.at[index].set(False)
+
+    carry, _ = jax.lax.while_loop(lambda loop: jnp.any(loop[1]), replace_some, (carry, pending))
+    return carry
+
+
 def default_device() -> jax.Device:
     """The device JAX puts new arrays on: `jax.default_device`'s where one is set (a device or
     a platform name), else the first device."""

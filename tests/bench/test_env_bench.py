@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.bench.env_bench import bench_batched, make_batched_rollout
+from modqn.bench.env_bench import bench_batched, bench_gymnasium_vector, make_batched_rollout
 from modqn.bench.train_bench import matmul_gflops
 from modqn.env import Cleaner
 from modqn.env.constants import NUM_ACTIONS
@@ -48,3 +48,11 @@ def test_bench_batched_figures_are_consistent_and_stop_early():
 def test_matmul_rate_is_a_positive_finite_figure():
     rate = matmul_gflops(size=64, repeats=3)
     assert np.isfinite(rate) and rate > 0
+
+
+def test_bench_gymnasium_vector_counts_every_copy_of_every_call():
+    result = bench_gymnasium_vector(num_envs=3, steps=4, warmup=1, repeats=2)
+    assert len(result["all_steps_per_s"]) == 2
+    assert result["steps_per_s"] == max(result["all_steps_per_s"]) > 0
+    assert result["seconds"] == 3 * 4 / result["steps_per_s"]
+    assert result["episodes_ended"] == 0  # 9 calls: no episode of 1,000 steps or more ends

@@ -215,6 +215,19 @@ def test_charging_settles_at_0_99_and_rewards_the_charge():
     np.testing.assert_allclose(facts.reward[-1, 2], 0.001, atol=1e-5)
 
 
+def test_a_lower_start_energy_still_charges_up_to_1():
+    # docs/cleaner.md: E "never exceeds 1.0" and a charger gives (1 - E) * 0.1; an episode
+    # started at 0.5 charges as one that fell to 0.5 does.
+    params = PARAMS.replace(energy_start=0.5)
+    state = _open([WALL_X - REST_DISTANCE, 0.0], chargers=[[6, 0, 1, 1]], energy=0.9)
+    state, facts = _run(state, [1, 1], params)
+    np.testing.assert_allclose(facts[0].reward[2], 0.01, atol=1e-6)
+    np.testing.assert_allclose(
+        state.energy, 0.9 + 0.01 - 0.001 + (1 - 0.909) * 0.1 - 0.001, atol=1e-6
+    )
+    assert float(state.energy) > 0.9
+
+
 def test_low_energy_penalty_takes_precedence_over_the_charge():
     # E = 0.001 on a charger: E' = 0.001 + 0.0999 - 0.001 = 0.0999 <= 0.1, so rg = -1, not the
     # 0.0999 charged; the next step ends above 0.1 and rewards its charge again.

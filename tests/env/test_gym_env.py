@@ -287,6 +287,8 @@ def test_parameter_overrides():
         ({"max_chargers": 4}, "max_chargers"),
         ({"min_obstacles": -1}, "min_obstacles"),
         ({"max_steps": 0}, "max_steps"),
+        ({"energy_start": 1.5}, "energy_start"),  # E never exceeds 1
+        ({"energy_start": 0.0}, "energy_start"),
     ],
 )
 def test_impossible_rules_name_the_field(overrides, field):

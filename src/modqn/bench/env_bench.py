@@ -140,11 +140,51 @@ def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0, repeats
     }
 
 
+def bench_gymnasium_vector(
+    num_envs: int = 1024, steps: int = 100, warmup: int = 5, seed: int = 0, repeats: int = 3
+) -> dict:
+    """Steps per second (environment steps: `num_envs` per call) of
+    `gymnasium.make_vec("cleaner-v0", num_envs)` from Python, random NumPy actions, the
+    default NextStep autoreset; the best of `repeats` runs of `steps` calls, all reported."""
+    import gymnasium
+
+    import modqn  # noqa: F401  (registers cleaner-v0)
+
+    env = gymnasium.make_vec("cleaner-v0", num_envs=num_envs)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    ended = 0
+
+    def play(count: int) -> None:
+        nonlocal ended
+        for _ in range(count):
+            _, _, terminated, truncated, _ = env.step(rng.integers(0, NUM_ACTIONS, num_envs))
+            ended += int(np.sum(terminated | truncated))
+
+    play(warmup)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        play(steps)
+        rates.append(num_envs * steps / (time.perf_counter() - t0))
+    env.close()
+    best = max(rates)
+    return {
+        "num_envs": num_envs,
+        "steps_per_s": best,
+        "calls": steps,
+        "seconds": num_envs * steps / best,
+        "all_steps_per_s": rates,
+        "episodes_ended": ended,
+    }
+
+
 def run_env_bench(
     batch_sizes: Sequence[int] = DEFAULT_BATCH_SIZES,
     steps: int = 200,
     json: bool = False,
     gym_steps: int = 3000,
+    gym_vector_envs: int = 1024,
     repeats: int = 3,
     max_seconds: float = 60.0,
 ) -> dict:
@@ -154,7 +194,8 @@ def run_env_bench(
     `lax.scan` of `steps` steps with random
     actions and resets, for each of `batch_sizes` in increasing order; past 1024 envs it stops
     once a larger batch gains less than 10%, and skips a batch whose one rollout would take
-    over `max_seconds` at the best rate so far. Gymnasium: one `cleaner-v0` from Python.
+    over `max_seconds` at the best rate so far. Gymnasium: one `cleaner-v0` from Python, and
+    `gymnasium.make_vec("cleaner-v0", num_envs=gym_vector_envs)` (`modqn.env.gym_vector`).
     Returns `{"batched": [{"num_envs": N, "steps_per_s": X, ...}, ...], "gymnasium":
     {"steps_per_s": Y, ...}, ...}` with the machine's details. With `json=True` it prints that
     one JSON object; otherwise a line per measurement as it goes.
@@ -178,9 +219,12 @@ def run_env_bench(
             break
     gym = bench_gymnasium(gym_steps)
     say(f"gymnasium one env      {gym['steps_per_s']:>12,.0f} steps/s")
+    vector = bench_gymnasium_vector(gym_vector_envs)
+    say(f"gymnasium make_vec({gym_vector_envs}) {vector['steps_per_s']:>10,.0f} steps/s")
     result = {
         "batched": batched,
         "gymnasium": gym,
+        "gymnasium_vector": vector,
         "skipped_num_envs": skipped,
         "jax_version": jax.__version__,
         "backend": jax.default_backend(),

@@ -5,14 +5,13 @@ from __future__ import annotations
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
 from modqn.env.dynamics import transition
 from modqn.env.layout import reset_layout, reset_state
 from modqn.env.observation import render_observation
 from modqn.env.types import EnvParams, EnvState
-from modqn.tree import skip_unless, where_leading
+from modqn.tree import skip_unless, update_rows
 
 
 class Cleaner:
@@ -105,21 +104,11 @@ class Cleaner:
             split[:, 0], states, actions, params
         )
         done = facts.terminated | facts.truncated
-        slots = reset_slots(batch)
 
-        def reset_pending(carry):
-            selected, pending = carry
-            index = jnp.argsort(~pending, stable=True)[:slots]  # pending environments first
-            take = pending[index]
-            fresh = jax.vmap(reset_layout, in_axes=(0, None, 0))(split[index, 1], params, take)
-            current = jax.tree.map(lambda x: x[index], selected)
-            chosen = where_leading(take, fresh, current)
-            selected = jax.tree.map(lambda x, c: x.at[index].set(c), selected, chosen)
-            return selected, pending.at[index].set(False)
+        def fresh(index, take):
+            return jax.vmap(reset_layout, in_axes=(0, None, 0))(split[index, 1], params, take)
 
-        selected, _ = jax.lax.while_loop(
-            lambda carry: jnp.any(carry[1]), reset_pending, (next_states, done)
-        )
+        selected = update_rows(done, fresh, next_states, reset_slots(batch))
         info = {"collected": facts.collected, "done": done, "final_state": next_states}
         return (
             jax.vmap(render_observation)(selected),

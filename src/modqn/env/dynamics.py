@@ -210,7 +210,7 @@ def transition(
 
     on_charger = touching(pos, state.chargers, state.charger_mask)
     charged = jnp.where(on_charger, (1.0 - state.energy) * params.charge_rate, 0.0)
-    energy = jnp.minimum(state.energy + charged, params.energy_start) - params.energy_step
+    energy = jnp.minimum(state.energy + charged, 1.0) - params.energy_step  # E never exceeds 1
     terminated = energy <= ENERGY_TOLERANCE
     energy = jnp.where(terminated, 0.0, energy)
     low = energy <= params.low_energy + ENERGY_TOLERANCE

@@ -81,16 +81,17 @@ def _params_id(params: EnvParams) -> tuple:
     )
 
 
-_JITTED: dict[tuple, _Jitted] = {}  # least recently used first
+_JITTED: dict[tuple, Any] = {}  # least recently used first
 _JITTED_MAX = 16
 
 
-def _jitted_for(params: EnvParams) -> _Jitted:
-    """The compiled functions of `params`, shared by every adapter with the same rules; the
-    functions of the `_JITTED_MAX` most recently used rule sets are kept."""
-    key = _params_id(params)
+def _jitted_for(params: EnvParams, make: Callable[[EnvParams], Any] = _make_jitted):
+    """`make(params)`'s compiled functions, shared by every adapter with the same rules (and
+    the same `make`: the single env's or the vector env's); the functions of the
+    `_JITTED_MAX` most recently used are kept."""
+    key = (make.__module__, make.__qualname__, *_params_id(params))
     jitted = _JITTED.pop(key, None)
-    _JITTED[key] = jitted = _make_jitted(params) if jitted is None else jitted
+    _JITTED[key] = jitted = make(params) if jitted is None else jitted
     while len(_JITTED) > _JITTED_MAX:
         del _JITTED[next(iter(_JITTED))]
     return jitted

@@ -20,7 +20,7 @@ class EnvParams:
     friction: float = 0.2
     """Coulomb friction coefficient when sliding along a wall or obstacle."""
     energy_start: float = 1.0
-    """Energy at the start of an episode (also the maximum)."""
+    """Energy at the start of an episode, in (0, 1]; charging fills up to 1 whatever it is."""
     energy_step: float = 0.001
     """Energy spent every step."""
     charge_rate: float = 0.1
@@ -94,3 +94,5 @@ def check_counts(params: EnvParams) -> None:
             )
     if params.max_steps <= 0:
         raise ValueError(f"max_steps: must be positive, got {params.max_steps}")
+    if not 0 < params.energy_start <= 1:
+        raise ValueError(f"energy_start: must be in (0, 1], got {params.energy_start}")
