@@ -55,6 +55,8 @@ def _play_both(ours, theirs, *, partial_reset_at: int | None = 8) -> int:
         actions = rng.integers(0, 3, B)
         a, b = ours.step(actions), theirs.step(actions)
         _same(a, b, f"step {t}")
+        for returned in (a[0], a[1], a[4]["energy"]):  # the caller's to write: no aliasing
+            returned[...] = 0
         ended += int(np.sum(a[2] | a[3]))
         if ours.autoreset_mode == AutoresetMode.DISABLED and (a[2] | a[3]).any():
             mask = a[2] | a[3]
@@ -108,6 +110,68 @@ def test_next_step_with_a_masked_reset_matches_gymnasiums_sync_env():
     assert _play_both(ours, theirs) >= 2 * B
 
 
+def test_seed_lists_and_masked_resets_with_seeds_match_gymnasiums_sync_env():
+    """Each copy's generator as Env.reset keeps it: a seed replaces it, None keeps it, also
+    after autoresets and masked resets have drawn from it."""
+    ours = gym.make_vec("cleaner-sum-v0", num_envs=B, max_episode_steps=EPISODE)
+    theirs = gym.make_vec(
+        "cleaner-sum-v0", num_envs=B, max_episode_steps=EPISODE, vectorization_mode="sync"
+    )
+    _play_both(ours, theirs)  # several autoresets of every copy
+    for seed, mask in (
+        ([None, 7, None], None),
+        (None, np.array([True, False, True])),
+        ([3, None, None], np.array([True, True, False])),
+        (None, None),
+    ):
+        options = None if mask is None else {"reset_mask": mask.copy()}
+        theirs_options = None if mask is None else {"reset_mask": mask.copy()}
+        _same(
+            ours.reset(seed=seed, options=options),
+            theirs.reset(seed=seed, options=theirs_options),
+            f"reset {seed} {mask}",
+        )
+        for t in range(EPISODE + 1):
+            actions = np.full(B, t % 3)
+            _same(ours.step(actions), theirs.step(actions), f"after reset {seed} {mask}, step {t}")
+    with pytest.raises(ValueError, match="environment 1"):
+        ours.reset(seed=[5, -1, 7])  # refused before any copy's generator changes
+    _same(ours.reset(), theirs.reset(), "reset after a refused seed list")
+
+
+@pytest.mark.parametrize("mode", ["SameStep", "Disabled"])
+def test_the_vector_rewards_are_the_scalar_variants_split_by_objective(mode):
+    vector = CleanerVectorEnv(num_envs=B, max_steps=EPISODE, autoreset_mode=mode)
+    scalar = CleanerScalarVectorEnv(num_envs=B, max_steps=EPISODE, autoreset_mode=mode)
+    rng = np.random.default_rng(1)
+    _same(vector.reset(seed=2), scalar.reset(seed=2), "reset")
+    for t in range(2 * EPISODE + 2):
+        actions = rng.integers(0, 3, B)
+        obs, reward, terminated, truncated, infos = vector.step(actions)
+        s_obs, s_reward, s_terminated, s_truncated, s_infos = scalar.step(actions)
+        _same((obs, terminated, truncated), (s_obs, s_terminated, s_truncated), f"step {t}")
+        assert reward.dtype == np.float32 and reward.shape == (B, 3)
+        _same(reward.sum(axis=1, dtype=np.float32).astype(np.float64), s_reward, f"sum {t}")
+        stepped = s_infos.get("_vector_reward", np.zeros(B, bool))
+        np.testing.assert_array_equal(
+            s_infos.get("vector_reward", reward)[stepped], reward[stepped]
+        )
+        if "final_info" in s_infos:
+            assert mode == "SameStep" and "vector_reward" not in infos["final_info"]
+            _same(infos["final_obs"], s_infos["final_obs"], f"final_obs {t}")
+            ended = s_infos["_final_info"]
+            np.testing.assert_array_equal(
+                s_infos["final_info"]["vector_reward"][ended], reward[ended]
+            )
+        done = terminated | truncated
+        if mode == "Disabled" and done.any():
+            _same(
+                vector.reset(options={"reset_mask": done.copy()}),
+                scalar.reset(options={"reset_mask": done.copy()}),
+                f"masked reset {t}",
+            )
+
+
 def test_same_seed_same_rollout_and_stepping_compiles_once():
     env = CleanerVectorEnv(num_envs=B, max_steps=EPISODE)
     runs = []
@@ -120,10 +184,15 @@ def test_same_seed_same_rollout_and_stepping_compiles_once():
     np.testing.assert_array_equal(runs[0], runs[1])
     step = env._jitted.step
     assert step._cache_size() == 1
-    other = CleanerVectorEnv(num_envs=B, max_steps=EPISODE)  # same rules: the same programs
-    other.reset(seed=1)
-    other.step(np.zeros(B, int))
-    assert other._jitted is env._jitted and step._cache_size() == 1
+    for mode in AutoresetMode:  # same rules: the same programs, whatever the mode
+        other = CleanerVectorEnv(num_envs=B, max_steps=EPISODE, autoreset_mode=mode)
+        other.reset(seed=1)
+        for _ in range(EPISODE + 1):
+            other.step(np.zeros(B, int))
+            if mode == AutoresetMode.DISABLED and other._autoreset.any():
+                other.reset(options={"reset_mask": other._autoreset.copy()})
+        assert other._jitted is env._jitted
+    assert step._cache_size() == 1 and env._jitted.reset_where._cache_size() == 1
     assert not np.array_equal(other.reset(seed=6)[0], env.reset(seed=5)[0])
 
 

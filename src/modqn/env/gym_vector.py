@@ -34,7 +34,7 @@ from modqn.env.gym_env import (
 )
 from modqn.env.types import EnvParams, check_counts
 from modqn.env.viewer import compose_frame
-from modqn.tree import update_rows
+from modqn.tree import update_rows, where_leading
 
 
 class _VectorJitted(NamedTuple):
@@ -68,14 +68,23 @@ def _make_vector_jitted(params: EnvParams) -> _VectorJitted:
         return jnp.zeros((batch, NUM_OBJECTIVES)), jnp.zeros(batch, bool), jnp.zeros(batch, bool)
 
     def reset_rows(rows, mask, seeds):
-        """The copies where `mask` start anew from their `seeds`, a few at a time
-        (`update_rows`): a step where 2 of 1,024 episodes ended resets 2, not 1,024."""
-        return update_rows(
-            mask,
-            lambda index, _take: jax.vmap(fresh)(seeds[index]),
-            rows,
-            reset_slots(mask.shape[0]),
-        )
+        """The copies where `mask` start anew from their `seeds`: a few at a time
+        (`update_rows`), so that a step where 2 of 1,024 episodes ended resets 2, not 1,024;
+        all at once where many end together (copies reset together reach `max_steps`
+        together), which one pass over the batch does faster than hundreds of small ones."""
+        slots = reset_slots(mask.shape[0])
+
+        def some(rows):
+            return update_rows(mask, lambda index, _: jax.vmap(fresh)(seeds[index]), rows, slots)
+
+        def many(rows):
+            return where_leading(mask, jax.vmap(fresh)(seeds), rows)
+
+        # The crossing point, measured at 1,024 copies on a CPU: 64 pending took 3.3 ms a few
+        # at a time against 16.8 ms all at once, 128 took 11.9 against 15.9, 1,024 took 78.8
+        # against 25.2 (docs/performance.md).
+        many_from = max(2 * slots, mask.shape[0] // 8)
+        return jax.lax.cond(jnp.sum(mask) > many_from, many, some, rows)
 
     @jax.jit
     def reset(seeds):
@@ -182,9 +191,11 @@ class CleanerVectorEnv(VectorEnv):
                 f"unknown Cleaner parameter(s) {unknown}; EnvParams has {sorted(fields)}"
             )
         params = params.replace(**param_overrides) if param_overrides else params
-        if max_episode_steps is not None:
+        if max_episode_steps is not None and max_episode_steps != -1:  # -1: no limit, as in make
             if max_episode_steps < 1:
-                raise ValueError(f"max_episode_steps: must be positive, got {max_episode_steps}")
+                raise ValueError(
+                    f"max_episode_steps: must be positive (or -1 for none), got {max_episode_steps}"
+                )
             params = params.replace(max_steps=min(params.max_steps, int(max_episode_steps)))
         check_counts(params)
         self.params = params
@@ -217,6 +228,14 @@ class CleanerVectorEnv(VectorEnv):
                 f"seed: a list of seeds needs one per environment ({self.num_envs}), got "
                 f"{len(seeds)}"
             )
+        for i, one in enumerate(seeds):  # all checked before any generator changes
+            if one is not None and (
+                isinstance(one, bool) or not isinstance(one, int | np.integer) or one < 0
+            ):
+                raise ValueError(
+                    f"seed: each must be a non-negative integer or None, got {one!r} for "
+                    f"environment {i}"
+                )
         return seeds
 
     def _seeds_for(self, mask: np.ndarray, seeds: list[int | None]) -> np.ndarray:
