@@ -202,6 +202,10 @@ def test_rgb_array_renders_every_copy():
     frames = env.render()
     assert len(frames) == B and all(f.shape == (60, 120, 3) and f.dtype == np.uint8 for f in frames)
     assert not np.array_equal(frames[0], frames[1])  # two layouts
+    unrendered = CleanerVectorEnv(num_envs=B, max_steps=EPISODE)
+    unrendered.reset(seed=0)
+    with pytest.warns(UserWarning, match="CleanerVectorEnv.render .* render_mode='rgb_array'"):
+        assert unrendered.render() is None
 
 
 def test_bad_input_is_refused_with_what_was_wrong():

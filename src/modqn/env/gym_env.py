@@ -148,6 +148,26 @@ def _check_display() -> None:
         )
 
 
+def rules(params: EnvParams | None, overrides: dict[str, Any]) -> EnvParams:
+    """`params` (default: docs/cleaner.md's) with single fields overridden by keyword, or a
+    TypeError naming the keywords that are not `EnvParams` fields."""
+    params = _ENV.default_params if params is None else params
+    fields = {f.name for f in dataclasses.fields(params)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise TypeError(f"unknown Cleaner parameter(s) {unknown}; EnvParams has {sorted(fields)}")
+    return params.replace(**overrides) if overrides else params
+
+
+def no_render_mode(env: object) -> None:
+    """`render()` without a render mode: Gymnasium's warning, naming the modes there are."""
+    modes = " or ".join(repr(m) for m in env.metadata["render_modes"])
+    gym.logger.warn(
+        f"{type(env).__name__}.render was called without a render_mode; pass "
+        f"render_mode={modes} to the constructor"
+    )
+
+
 class CleanerEnv(gym.Env):
     """Cleaner, the multi-objective robot-cleaning benchmark of MODQN-DV.
 
@@ -220,14 +240,7 @@ class CleanerEnv(gym.Env):
             )
         if render_mode == "human":
             _check_display()
-        params = _ENV.default_params if params is None else params
-        fields = {f.name for f in dataclasses.fields(params)}
-        unknown = sorted(set(param_overrides) - fields)
-        if unknown:
-            raise TypeError(
-                f"unknown Cleaner parameter(s) {unknown}; EnvParams has {sorted(fields)}"
-            )
-        self.params = params.replace(**param_overrides) if param_overrides else params
+        self.params = rules(params, param_overrides)
         check_counts(self.params)
         self._jitted = _jitted_for(self.params)
         self.render_mode = render_mode
@@ -296,10 +309,7 @@ class CleanerEnv(gym.Env):
 
     def render(self):
         if self.render_mode is None:
-            gym.logger.warn(
-                "CleanerEnv.render was called without a render_mode; "
-                "pass render_mode='rgb_array' or 'human' to the constructor"
-            )
+            no_render_mode(self)
             return None
         if self._packed is None:
             raise gym.error.ResetNeeded("CleanerEnv.render was called before reset")

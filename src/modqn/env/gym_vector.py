@@ -10,7 +10,6 @@ JAX keys (`tests/env/test_gym_vector.py` checks it bit for bit, in every autores
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -31,6 +30,8 @@ from modqn.env.gym_env import (
     InvalidActionError,
     _facts,
     _jitted_for,
+    no_render_mode,
+    rules,
 )
 from modqn.env.types import EnvParams, check_counts
 from modqn.env.viewer import compose_frame
@@ -183,14 +184,7 @@ class CleanerVectorEnv(VectorEnv):
             raise ValueError(
                 f"render_mode must be None or 'rgb_array' for the vector env, got {render_mode!r}"
             )
-        params = _ENV.default_params if params is None else params
-        fields = {f.name for f in dataclasses.fields(params)}
-        unknown = sorted(set(param_overrides) - fields)
-        if unknown:
-            raise TypeError(
-                f"unknown Cleaner parameter(s) {unknown}; EnvParams has {sorted(fields)}"
-            )
-        params = params.replace(**param_overrides) if param_overrides else params
+        params = rules(params, param_overrides)
         if max_episode_steps is not None and max_episode_steps != -1:  # -1: no limit, as in make
             if max_episode_steps < 1:
                 raise ValueError(
@@ -317,10 +311,7 @@ class CleanerVectorEnv(VectorEnv):
 
     def render(self):
         if self.render_mode is None:
-            gym.logger.warn(
-                "CleanerVectorEnv.render was called without a render_mode; pass "
-                "render_mode='rgb_array' to the constructor"
-            )
+            no_render_mode(self)
             return None
         if self._rows is None:
             raise gym.error.ResetNeeded("CleanerVectorEnv.render was called before reset")
