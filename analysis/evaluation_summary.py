@@ -2,16 +2,20 @@
 policy) from the JSON of `modqn evaluate`, for runs that several `modqn train` calls trained.
 
 modqn evaluate DV_RUN [DV_RUN ...] NODV_RUN [NODV_RUN ...] --random --json > evaluation.json
-python analysis/evaluation_summary.py evaluation.json
+python analysis/evaluation_summary.py evaluation.json [more.json ...]
 
 `modqn reproduce` trains all seeds of a variant in one run folder; this pools the models of
-every run folder of a variant instead (the JSON's per_model), with the same arithmetic.
+every run folder of a variant instead (the JSON's per_model), with the same arithmetic. Several
+JSON files pool their models too, if they were evaluated alike (episodes, evaluation seed and
+episode length, checkpoint, priority sets, and so the same layouts and random policy): each
+model's returns depend on the model and those settings alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -21,13 +25,36 @@ from modqn.reporting import headline_counts, make_table
 from modqn.reproduce import random_lines, seeds_beating_random
 from modqn.results import VARIANTS
 
+SAME = ("episodes", "eval_seed", "max_steps", "which", "random_policy")
+
+
+def pooled(results: list[dict], names: list[str]) -> dict:
+    """One `modqn evaluate --json` result with the models of all `results`, per variant, in
+    order; a SystemExit naming the file and setting where they were not evaluated alike."""
+    first = results[0]
+    sets = [row["priorities"] for row in next(iter(first["variants"].values()))]
+    out = {**first, "per_model": {}, "runs": []}
+    for name, result in zip(names, results, strict=True):
+        for key in SAME:
+            if result.get(key) != first.get(key):
+                raise SystemExit(
+                    f"{name}: {key} {result.get(key)!r}, {names[0]}: {first.get(key)!r}"
+                )
+        for variant, rows in result["variants"].items():
+            if [row["priorities"] for row in rows] != sets:
+                raise SystemExit(f"{name}: the priority sets of {variant} differ from {names[0]}'s")
+        for variant, models in result["per_model"].items():
+            out["per_model"].setdefault(variant, []).extend(models)
+        out["runs"] += result["runs"]
+    return out
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("evaluation")
+    parser.add_argument("evaluation", nargs="+")
     args = parser.parse_args()
-    with open(args.evaluation) as handle:
-        result = json.load(handle)
+    results = [json.loads(Path(path).read_text()) for path in args.evaluation]
+    result = pooled(results, args.evaluation)
     sets = np.array([row["priorities"] for row in next(iter(result["variants"].values()))])
     per_model = {v: np.array(m) for v, m in result["per_model"].items()}  # [M, P, O]
     tables = {v: make_table(VARIANTS[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
