@@ -100,6 +100,16 @@ def bench_batched(
     }
 
 
+def _rates(run, env_steps: int, repeats: int) -> list[float]:
+    """Environment steps per second of `repeats` timed calls of `run`, each `env_steps` steps."""
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run()
+        rates.append(env_steps / (time.perf_counter() - t0))
+    return rates
+
+
 def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0, repeats: int = 3) -> dict:
     """Steps per second of `gymnasium.make("cleaner-v0")` from Python, reset on episode end.
 
@@ -124,11 +134,8 @@ def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0, repeats
         return resets
 
     play(warmup)
-    resets, rates = 0, []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        resets += play(steps)
-        rates.append(steps / (time.perf_counter() - t0))
+    resets: list[int] = []  # per timed run
+    rates = _rates(lambda: resets.append(play(steps)), steps, repeats)
     env.close()
     best = max(rates)
     return {
@@ -136,7 +143,7 @@ def bench_gymnasium(steps: int = 3000, warmup: int = 200, seed: int = 0, repeats
         "steps": steps,
         "seconds": steps / best,
         "all_steps_per_s": rates,
-        "resets": resets,
+        "resets": sum(resets),
     }
 
 
@@ -162,11 +169,7 @@ def bench_gymnasium_vector(
             ended += int(np.sum(terminated | truncated))
 
     play(warmup)
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        play(steps)
-        rates.append(num_envs * steps / (time.perf_counter() - t0))
+    rates = _rates(lambda: play(steps), num_envs * steps, repeats)
     env.close()
     best = max(rates)
     return {

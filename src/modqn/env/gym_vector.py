@@ -1,7 +1,8 @@
 """Gymnasium / MO-Gymnasium vector adapter of the JAX Cleaner: a batch of environments per call.
 
 `gymnasium.make_vec("cleaner-v0", num_envs=1024)` builds a `CleanerVectorEnv`: every copy
-steps inside one jitted program, and the host reads one array per step. Episode for episode it
+steps inside one jitted program, and the host reads two arrays per step (the observations and
+the facts). Episode for episode it
 is `MOSyncVectorEnv` (or, for `cleaner-sum-v0`, Gymnasium's `SyncVectorEnv`) over the same
 number of `CleanerEnv`s with the same seeds: each copy draws its layouts from its own NumPy
 generator, seeded `seed + i` as the sync vector env seeds its copies, and steps with the same
@@ -300,12 +301,11 @@ class CleanerVectorEnv(VectorEnv):
         if same_step and done.any():
             infos = self._final_infos(*self._read(final), done)
             self._step_infos(infos["final_info"], reward, done)
-        if mode != AutoresetMode.DISABLED:
-            self._drawn(started if mode == AutoresetMode.NEXT_STEP else done)
-        # Whose info is a step's (the others' is their new episode's, as a reset gives it).
-        stepped = {AutoresetMode.NEXT_STEP: ~started, AutoresetMode.SAME_STEP: ~done}
+        restarted = started | (same_step & done)  # as the step's `restart` on the device
+        self._drawn(restarted)
         infos.update(self._infos(facts))
-        self._step_infos(infos, reward, stepped.get(mode, np.ones(self.num_envs, bool)))
+        # The others' info is a step's; the restarted copies' is their new episode's.
+        self._step_infos(infos, reward, ~restarted)
         self._autoreset = done
         return obs, self._reward(reward), terminated, truncated, infos
 
