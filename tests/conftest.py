@@ -14,15 +14,37 @@ XLA_FLAGS is part of the cache's key. It sets the one flag that `modqn.parallel`
 worker on one core to that flag's default: a worker keeps a flag its caller set, so the workers
 of tests/test_parallel.py compile this process's programs and load them from the cache. That
 file checks the one-core flags, and that they give the same numbers, on its own.
+
+The suite compiles with LLVM's optimisation level 0 (`FAST_COMPILE`): XLA's own passes (fusion,
+simplification) all run, LLVM's code generation is quicker and its code slower, and the suite's
+programs run for seconds but compile for minutes (docs/performance.md: the whole suite took 30%
+less time). Tests marked `production_flags` (the jit-against-no-jit checks, which would catch a
+miscompilation) run in a child process with the XLA_FLAGS the suite was started with, as a
+user's process compiles.
 """
 
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 
+import pytest
+
+PRODUCTION = "MODQN_TEST_PRODUCTION_FLAGS"
+"""Set in the child process that runs a `production_flags` test: the suite's flags are not added."""
+USER_FLAGS = "MODQN_TEST_USER_XLA_FLAGS"
+"""XLA_FLAGS as the suite was started with, before this file added its own."""
 SCHEDULER = "--xla_cpu_enable_concurrency_optimized_scheduler"
-if SCHEDULER not in os.environ.get("XLA_FLAGS", ""):  # read when JAX's backend starts
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SCHEDULER}=true".strip()
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+os.environ.setdefault(USER_FLAGS, os.environ.get("XLA_FLAGS", ""))
+_flags = os.environ.get("XLA_FLAGS", "")  # read when JAX's backend starts
+if SCHEDULER not in _flags:
+    _flags = f"{_flags} {SCHEDULER}=true"
+if PRODUCTION not in os.environ and "--xla_backend_optimization_level" not in _flags:
+    _flags = f"{_flags} {FAST_COMPILE}"
+os.environ["XLA_FLAGS"] = _flags.strip()
 
 import jax  # noqa: E402
 
@@ -57,3 +79,35 @@ def pytest_sessionfinish(session):
 jax.config.update("jax_compilation_cache_dir", _cache_dir())
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "production_flags: run in a child process compiling with the XLA flags the suite was "
+        "started with (LLVM's default optimisation level), not the suite's faster-compiling ones",
+    )
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """Run a `production_flags` test in a child pytest, unless this is that child."""
+    if PRODUCTION in os.environ or pyfuncitem.get_closest_marker("production_flags") is None:
+        return None
+    env = dict(os.environ, XLA_FLAGS=os.environ[USER_FLAGS], **{PRODUCTION: "1"})
+    command = [sys.executable, "-m", "pytest", "-o", "addopts=", "-q", "-p", "no:cacheprovider"]
+    child = subprocess.run(
+        [*command, pyfuncitem.nodeid],
+        cwd=pyfuncitem.config.rootpath,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    if child.returncode != 0:
+        pytest.fail(
+            f"{pyfuncitem.nodeid} failed in its child process (exit code {child.returncode}):\n"
+            f"{child.stdout[-6000:]}{child.stderr[-3000:]}",
+            pytrace=False,
+        )
+    return True

@@ -23,8 +23,10 @@ from modqn.replay import Transition
 
 CONFIG = Config(
     network=NetworkConfig(padding="VALID", hidden=16),
-    train=TrainConfig(batch_size=8, replay_size=100, learning_rate=1e-3),
+    train=TrainConfig(batch_size=8, replay_size=100, learning_rate=1e-3, max_grad_norm=1.0),
 )
+"""Each tensor's gradient clipped at norm 1, where clipping bites. Most tests run CONFIG's
+update: one compiled program, loaded from the session's cache after its first compile."""
 
 
 def _batch(seed, batch=CONFIG.train.batch_size):
@@ -42,6 +44,17 @@ def _setup(config=CONFIG):
     network = make_network(config.network)
     state = jax.jit(functools.partial(init_learner, config, network))(jax.random.key(0))
     return network, state, make_update(config, network)
+
+
+def _assert_same_adam_step(a, b):
+    """Params after one Adam step from the same start, computed by two programs. Adam's first
+    step is about lr * sign(g): where |g| is near Adam's eps, a rounding difference in g moves
+    an entry by up to lr. Elsewhere the two agree to 1e-4."""
+    lr = CONFIG.train.learning_rate
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        off = np.abs(np.asarray(x) - np.asarray(y)) > 1e-4 + 1e-4 * np.abs(np.asarray(y))
+        assert np.mean(off) < 1e-3, f"{off.sum()} of {off.size} entries differ"
+        np.testing.assert_allclose(x, y, atol=2 * lr)
 
 
 def _differs(a, b):
@@ -65,31 +78,31 @@ def test_update_changes_params_not_target_and_copy():
     jax.tree.map(np.testing.assert_array_equal, copied.target_params, new.params)
 
 
+@pytest.mark.production_flags
 def test_jit_matches_no_jit():
     _, state, update = _setup()
-    batch = _batch(1)  # the batch size of the other tests: the jitted update compiles once
+    batch = _batch(1)
     jitted, jitted_metrics = jax.jit(update)(state, batch)
     with jax.disable_jit():
         eager, eager_metrics = update(state, batch)
     np.testing.assert_allclose(jitted_metrics["grad_norm"], eager_metrics["grad_norm"], rtol=1e-4)
-    # Adam's first step is about lr * sign(g): tiny gradients may round either way.
-    for a, b in zip(jax.tree.leaves(jitted), jax.tree.leaves(eager), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+    _assert_same_adam_step(jitted, eager)
     np.testing.assert_allclose(jitted_metrics["loss"], eager_metrics["loss"], rtol=1e-5)
 
 
 @pytest.mark.parametrize(
-    ("layout", "conv"), [("stacked", "flax"), ("unrolled", "mixed"), ("fused", "mixed")]
+    ("layout", "conv"), [("stacked", "flax"), ("unrolled", "flax"), ("fused", "mixed")]
 )
 def test_layouts_same_update(layout, conv):
     other = Config(
         network=NetworkConfig(padding="VALID", hidden=16, layout=layout, conv=conv),
         train=CONFIG.train,
     )
-    # The reference is pinned (CONFIG's "auto" is unrolled/mixed on CPU): it differs from every
-    # compared case in layout or conv, so no case compares a program with itself.
+    # The reference is pinned to what CONFIG's "auto" is on CPU (unrolled/mixed, the program
+    # the other tests compile): it differs from every compared case in layout or conv, so no
+    # case compares a program with itself.
     reference = Config(
-        network=NetworkConfig(padding="VALID", hidden=16, layout="unrolled", conv="flax"),
+        network=NetworkConfig(padding="VALID", hidden=16, layout="unrolled", conv="mixed"),
         train=CONFIG.train,
     )
     _, state, update = _setup(reference)
@@ -99,19 +112,13 @@ def test_layouts_same_update(layout, conv):
     b, metrics_b = jax.jit(update_other)(state, batch)
     np.testing.assert_allclose(metrics_a["grad_norm"], metrics_b["grad_norm"], rtol=1e-4)
     np.testing.assert_allclose(metrics_a["loss"], metrics_b["loss"], rtol=1e-5)
-    # Adam's first step is about lr * sign(g): tiny gradients may round either way.
-    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
-        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4)
+    _assert_same_adam_step(a.params, b.params)
 
 
 def test_no_retracing():
     _, state, update = _setup()
 
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def step(state, batch):
-        return update(state, batch)
-
+    step = jax.jit(chex.assert_max_traces(update, n=1))  # keeps update's name: the same program
     for seed in range(3):
         state, _ = step(state, _batch(seed))
     chex.clear_trace_counter()
@@ -160,18 +167,16 @@ def test_optimizer_clips_as_configured(grad_clip):
 
 @pytest.mark.parametrize("grad_clip", ["per_tensor", "global"])
 def test_frozen_modules_stay_and_the_others_learn_as_without_freezing(grad_clip):
-    train = dataclasses.replace(CONFIG.train, grad_clip=grad_clip, max_grad_norm=1.0)
-    free = CONFIG.replace(train=train)
-    frozen = CONFIG.replace(train=dataclasses.replace(train, frozen=("ca", "rg")))
+    free = CONFIG.replace(train=dataclasses.replace(CONFIG.train, grad_clip=grad_clip))
+    frozen = free.replace(train=dataclasses.replace(free.train, frozen=("ca", "rg")))
     _, state, update = _setup(free)
     _, frozen_state, frozen_update = _setup(frozen)
     assert jax.tree.structure(frozen_state.params) == jax.tree.structure(state.params)
-    batch = _batch(4)
-    a, _ = jax.jit(update)(state, batch)
     b, _ = jax.jit(frozen_update)(frozen_state, _batch(4))
     for i in (0, 2):  # ca and rg: exactly as they were
         jax.tree.map(np.testing.assert_array_equal, b.params[i], state.params[i])
-    if grad_clip == "per_tensor":
+    if grad_clip == "per_tensor":  # CONFIG's own update, with each tensor clipped apart
+        a, _ = jax.jit(update)(state, _batch(4))
         # The learning module's update does not depend on the frozen ones.
         for x, y in zip(jax.tree.leaves(b.params[1]), jax.tree.leaves(a.params[1]), strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
@@ -179,4 +184,4 @@ def test_frozen_modules_stay_and_the_others_learn_as_without_freezing(grad_clip)
     assert _differs(b.params[1]["scaling"], state.params[1]["scaling"])
     # Frozen modules have no optimiser state: Adam's moments cover the learning module only.
     moments = sum(x.size for x in jax.tree.leaves(b.opt_state))
-    assert moments < sum(x.size for x in jax.tree.leaves(a.opt_state)) / 2
+    assert moments < sum(x.size for x in jax.tree.leaves(state.opt_state)) / 2

@@ -4,6 +4,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from modqn.env import Cleaner, make_state, render_observation
 from modqn.env.cleaner import reset_slots
@@ -57,6 +58,7 @@ def test_api_shapes_and_dtypes():
     np.testing.assert_array_equal(obs, _render(state))
 
 
+@pytest.mark.production_flags
 def test_jit_and_no_jit_agree():
     _, state = _reset(jax.random.key(3), PARAMS)
     jitted = _auto(jax.random.key(4), state, jnp.int32(2), PARAMS)
