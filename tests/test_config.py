@@ -29,6 +29,7 @@ from modqn.config import (
         ({"total_steps": 15_000, "chunk_steps": 10_000}, "train.total_steps"),
         ({"num_envs": 3}, "train.num_envs"),
         ({"grad_clip": "per_layer"}, "train.grad_clip"),
+        ({"decision_value_losses": "never"}, "train.decision_value_losses"),
         ({"frozen": ("ca", "xx")}, "train.frozen"),
         ({"frozen": ("fc", "fc")}, "train.frozen"),
         ({"frozen": ("ca", "fc", "rg")}, "train.frozen"),
@@ -87,6 +88,12 @@ def test_a_config_written_before_grad_clip_reads_as_global_clipping():
     data = Config.paper().to_dict()
     assert data["train"].pop("grad_clip") == "per_tensor"
     assert Config.from_dict(data).train.grad_clip == "global"
+
+
+def test_a_config_written_before_decision_value_losses_keeps_modqns_learning_them():
+    data = Config.quick().to_dict()
+    assert data["train"].pop("decision_value_losses") == "variant"
+    assert Config.from_dict(data).train.decision_value_losses == "always"
 
 
 def test_check_priorities():

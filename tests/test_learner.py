@@ -78,6 +78,23 @@ def test_update_changes_params_not_target_and_copy():
     jax.tree.map(np.testing.assert_array_equal, copied.target_params, new.params)
 
 
+def test_modqn_learns_no_decision_values():
+    _, state, update = _setup()
+    new, metrics = jax.jit(update)(state, _batch(0), jnp.asarray(False))
+    for old_tree, new_tree in zip(state.params, new.params, strict=True):
+        # The decision-value head and the scaling get no gradient: exactly as they were.
+        jax.tree.map(np.testing.assert_array_equal, new_tree["scaling"], old_tree["scaling"])
+        old_head, new_head = old_tree["network"]["head"], new_tree["network"]["head"]
+        jax.tree.map(
+            np.testing.assert_array_equal, new_head["decision_value"], old_head["decision_value"]
+        )
+        for layer in ("value", "advantage", "value_hidden"):  # the Q-function learns
+            assert _differs(new_head[layer], old_head[layer])
+        assert _differs(old_tree["network"]["torso"], new_tree["network"]["torso"])
+    assert float(metrics["loss"]) == pytest.approx(float(jnp.sum(metrics["loss_q"])), rel=1e-6)
+    assert float(jnp.min(metrics["loss_decision_value"])) > 0  # computed, and reported
+
+
 @pytest.mark.production_flags
 def test_jit_matches_no_jit():
     _, state, update = _setup()

@@ -88,6 +88,13 @@ def test_modqn_loss_by_hand():
     total = 2.5 + 4.625 + 0.5 + 0.625 + 0.25 + 1.0
     assert float(loss) == pytest.approx(total)
     np.testing.assert_allclose(metrics["mean_scaled_decision_value"], [0.5, 0.5])
+    # MODQN, its decision values disabled during training: the Q losses alone, the others
+    # still reported.
+    args = (online_tm1, online_t, target_t, a_tm1, r_t, terminated, config)
+    q_only, same = modqn_loss(*args, learn_decision_values=jnp.asarray(False))
+    assert float(q_only) == pytest.approx(2.5 + 4.625)
+    for name in ("loss_q", "loss_decision_value", "loss_scaling"):
+        np.testing.assert_allclose(same[name], metrics[name])
 
 
 def test_coupling_enters_q_loss_not_decision_loss():

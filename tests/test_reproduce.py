@@ -12,6 +12,8 @@ from modqn.reporting import Table, headline_counts
 from modqn.reproduce import print_results, random_lines, reproduce
 from modqn.results import evaluate_loaded, evaluate_runs, summarise
 
+ALWAYS = {"decision_value_losses": "always"}  # MODQN's decision values learning, as before
+
 
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
@@ -55,6 +57,7 @@ def test_reproduce_writes_everything(reproduced):
     for variant, use_dv in (("dv", True), ("nodv", False)):  # each folder trained its variant
         config = json.loads((reproduced / variant / "config.json").read_text())
         assert config["train"]["decision_values"] is use_dv, variant
+        assert config["train"]["decision_value_losses"] == "variant", variant
 
 
 def test_reproduce_resumes_a_finished_folder(reproduced):
@@ -67,6 +70,8 @@ def test_reproduce_refuses_a_finished_folder_of_other_settings(reproduced):
     before = (reproduced / "dv" / "metrics.csv").read_text()
     with pytest.raises(ConfigError, match="the run has seeds \\[0, 1\\]"):
         reproduce("smoke", seeds=3, out=reproduced, episodes=2, progress=False)
+    with pytest.raises(ConfigError, match="train.decision_value_losses \\(the run: 'variant'"):
+        reproduce("smoke", seeds=2, out=reproduced, episodes=2, progress=False, **ALWAYS)
     assert (reproduced / "dv" / "metrics.csv").read_text() == before
 
 

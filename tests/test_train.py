@@ -81,6 +81,19 @@ def test_no_update_before_learning_starts(init, chunk):
     assert int(after.replay.size) == 8
 
 
+def test_modqn_learns_no_decision_values(init, chunk):
+    start = init(jax.random.PRNGKey(0))
+    state = start.replace(use_decision_values=jnp.asarray(False))  # MODQN: the same program
+    for t0 in range(0, 20, 4):  # updates at steps 12 and 16
+        state, _ = chunk(state, jnp.int32(t0))
+    for before, after in zip(start.learner.params, state.learner.params, strict=True):
+        assert _same(after["scaling"], before["scaling"])
+        assert _same(
+            after["network"]["head"]["decision_value"], before["network"]["head"]["decision_value"]
+        )
+        assert not _same(after["network"]["torso"], before["network"]["torso"])
+
+
 @pytest.fixture(scope="module")
 def vmapped_train(trainer):
     return jax.jit(jax.vmap(trainer.train))

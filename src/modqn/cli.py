@@ -101,6 +101,8 @@ class ReproduceArgs:
     """Show progress bars."""
     parallel: Literal["auto", "on", "off"] = "auto"
     """Train the variants side by side, a pinned process each (auto: CPU, 2+ cores, 20k+ steps)."""
+    decision_value_losses: Literal["variant", "always"] = "variant"
+    """variant: MODQN learns no decision values (the paper); always: MODQN's learn as MODQN-DV's."""
 
 
 @dataclass
@@ -223,6 +225,7 @@ def _reproduce(argv: list[str]) -> None:
             episodes=args.episodes,
             progress=args.progress,
             parallel=args.parallel,
+            decision_value_losses=args.decision_value_losses,
         )
     except KeyboardInterrupt:
         raise Interrupted(

@@ -198,7 +198,13 @@ class TrainConfig:
     reward_coupling: float = 0.1
     """Each objective learns from r_i + coupling * sum_j r_j (the reference's 0.1)."""
     decision_values: bool = True
-    """True: MODQN-DV. False: MODQN, every d_i = 1 when acting (the heads still learn)."""
+    """True: MODQN-DV. False: MODQN, every d_i = 1 when acting."""
+    decision_value_losses: Literal["variant", "always"] = "variant"
+    """'variant': MODQN-DV learns its decision values and MODQN does not (the paper, section
+    "Evaluation": in MODQN "decision values were disabled during training"), so MODQN's
+    networks learn from their Q losses alone; 'always': MODQN's decision-value heads and
+    scalings learn as MODQN-DV's do and only the acting differs (runs written before this
+    field existed trained that way)."""
     priorities: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Priorities p_i used while training (the paper: all 1)."""
     mu_scale: float = 0.01
@@ -245,6 +251,11 @@ class TrainConfig:
             self.grad_clip in ("per_tensor", "global"),
             "train.grad_clip",
             f"must be per_tensor or global, got {self.grad_clip!r}",
+        )
+        _require(
+            self.decision_value_losses in ("variant", "always"),
+            "train.decision_value_losses",
+            f"must be variant or always, got {self.decision_value_losses!r}",
         )
         _require(self.mu_scale >= 0, "train.mu_scale", "must be non-negative")
         _require(
@@ -382,6 +393,8 @@ class Config:
             train = dict(data["train"])
             # Configs written before train.grad_clip existed clipped by the global norm.
             train.setdefault("grad_clip", "global")
+            # ... and before train.decision_value_losses existed, MODQN's decision values learned.
+            train.setdefault("decision_value_losses", "always")
             train["priorities"] = tuple(train["priorities"])
             for name in ("init_modules", "frozen"):  # lists in JSON; absent in older configs
                 train[name] = tuple(train.get(name, ()))

@@ -82,11 +82,11 @@ def init_learner(config: Config, network: Network, key: jax.Array) -> LearnerSta
 def make_update(
     config: Config, network: Network
 ) -> Callable[[LearnerState, Transition], tuple[LearnerState, dict]]:
-    """update(learner_state, batch) -> (learner_state, metrics): one Adam step on the sum of
-    every objective's L^Q + L^D + L^d, all networks learning from the same minibatch.
-
-    `decision_values` (MODQN-DV vs MODQN) does not change the losses: MODQN's decision-value
-    heads and scaling parameters still learn; only acting differs (every d_i = 1 there).
+    """update(learner_state, batch, learn_decision_values=True) -> (learner_state, metrics):
+    one Adam step on the sum of every objective's L^Q + L^D + L^d, all networks learning from
+    the same minibatch; with `learn_decision_values` False (an array, so that MODQN-DV and
+    MODQN share a program) on the sum of the L^Q alone, so that the decision-value heads and
+    scalings get zero gradients and stay as they are (Adam moves nothing with no gradient).
 
     Frozen modules (`train.frozen`) stay as they are: their losses are still reported, but no
     gradient flows into them (so their backward pass is not computed) and they get no update.
@@ -104,7 +104,9 @@ def make_update(
             for i, module in enumerate(params)
         )
 
-    def update(state: LearnerState, batch: Transition) -> tuple[LearnerState, dict]:
+    def update(
+        state: LearnerState, batch: Transition, learn_decision_values: jax.Array | bool = True
+    ) -> tuple[LearnerState, dict]:
         # s' through the online network (for a*) and the target network: no gradients.
         online_t, target_t = jax.lax.stop_gradient(
             network.apply_sets((state.params, state.target_params), batch.obs_t)
@@ -120,6 +122,7 @@ def make_update(
                 batch.reward,
                 batch.terminated,
                 config.train,
+                learn_decision_values,
             )
 
         grads, metrics = jax.grad(loss_fn, has_aux=True)(state.params)

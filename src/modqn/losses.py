@@ -80,12 +80,15 @@ def modqn_loss(
     r_t: jax.Array,
     terminated_t: jax.Array,
     config: TrainConfig,
+    learn_decision_values: jax.Array | bool = True,
 ) -> tuple[jax.Array, dict]:
     """L = sum_i (L^Q_i + L^D_i + L^d_i), section "Learning", for one minibatch.
 
     online_tm1: online network on s (gradients flow); online_t: online network on s'
     (selects a*); target_t: target network on s'. Outputs have q [O, B, A], D and d [O, B].
     a_tm1 [B] the executed combined action; r_t [B, O] plain rewards; terminated_t [B].
+    With `learn_decision_values` False (MODQN, whose decision values are disabled during
+    training) the loss is sum_i L^Q_i: L^D_i and L^d_i are still computed and reported.
     """
     num_objectives, batch_size, _ = online_tm1.q.shape
     chex.assert_shape(r_t, (batch_size, num_objectives))
@@ -106,7 +109,9 @@ def modqn_loss(
     loss_q = jnp.mean(td_penalty(q_td, config.huber), axis=1)  # [O]
     loss_d = jnp.mean(td_penalty(d_td, config.huber), axis=1)
     loss_scaling = jax.vmap(scaling_loss)(online_tm1.scaled_decision_value)
-    per_objective = loss_q + loss_d + loss_scaling
+    per_objective = loss_q + jnp.asarray(learn_decision_values, jnp.float32) * (
+        loss_d + loss_scaling
+    )
     metrics = {
         "loss": jnp.sum(per_objective),
         "loss_q": loss_q,

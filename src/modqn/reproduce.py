@@ -187,9 +187,12 @@ def reproduce(
     episodes: int | None = None,
     progress: bool = True,
     parallel: Parallel = "auto",
+    decision_value_losses: str = "variant",
 ) -> Path:
     """Train MODQN-DV and MODQN over `seeds` seeds, evaluate under the paper's ten priority
-    sets, and write tables, comparison, headline counts, MORL metrics and figures into out."""
+    sets, and write tables, comparison, headline counts, MORL metrics and figures into out.
+    `decision_value_losses` is the config field of that name (MODQN learns no decision values
+    unless it is 'always')."""
     from modqn.checkpoint import load_run, make_folder
     from modqn.morl_metrics import morl_summary
     from modqn.plots import plot_decision_values, plot_training_curves
@@ -197,6 +200,9 @@ def reproduce(
     from modqn.video import run_trace, trace_frames, truncate_trace, write_video
 
     config = Config.preset_named(preset)
+    config = config.replace(
+        train=dataclasses.replace(config.train, decision_value_losses=decision_value_losses)
+    )
     if episodes is not None and episodes <= 0:
         raise ConfigError(f"episodes: must be positive, got {episodes}")
     out = make_folder(Path(out), "out")

@@ -178,11 +178,13 @@ def make_train(config: Config) -> Trainer:
         return state, metrics
 
     def learn(state: TrainState, key: jax.Array) -> TrainState:
-        """`updates_per_iteration` gradient steps, each on one shared minibatch."""
+        """`updates_per_iteration` gradient steps, each on one shared minibatch. MODQN learns
+        no decision values, unless `decision_value_losses` is 'always'."""
+        learn_dv = state.use_decision_values | (tc.decision_value_losses == "always")
 
         def one_update(i, learner_state):
             batch = replay_lib.sample(state.replay, jax.random.fold_in(key, i), tc.batch_size)
-            learner_state, _ = update(learner_state, batch)
+            learner_state, _ = update(learner_state, batch, learn_dv)
             return learner_state
 
         learner_state = jax.lax.fori_loop(0, updates_per_iteration, one_update, state.learner)
