@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from modqn.checkpoint import RunError
+from modqn.checkpoint import RunError, RunWarning
 from modqn.config import PAPER_PRIORITY_SETS, ConfigError
 from modqn.plots import read_metrics
 from modqn.reporting import Table, headline_counts
@@ -137,7 +137,8 @@ def test_module_swap_takes_the_other_runs_module(reproduced):
     from modqn.results import with_swapped_modules
 
     dv, nodv = load_run(reproduced / "dv"), load_run(reproduced / "nodv")
-    swapped = with_swapped_modules(dv, {"fc": reproduced / "nodv"})
+    with pytest.warns(RunWarning, match=r"--swap fc=.*nodv: that run \(MODQN\) learned no"):
+        swapped = with_swapped_modules(dv, {"fc": reproduced / "nodv"})
     same = lambda a, b: all(
         np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
     )
@@ -146,9 +147,10 @@ def test_module_swap_takes_the_other_runs_module(reproduced):
     with pytest.raises(ConfigError, match="unknown objective"):
         with_swapped_modules(dv, {"xx": reproduced / "nodv"})
     # The paper's priority sets, (1, 1, 1) first: the reproduction's own program.
-    out = evaluate_runs(
-        [reproduced / "dv"], episodes=2, json=True, swaps={"fc": reproduced / "nodv"}
-    )
+    with pytest.warns(RunWarning, match="learned no decision values"):
+        out = evaluate_runs(
+            [reproduced / "dv"], episodes=2, json=True, swaps={"fc": reproduced / "nodv"}
+        )
     assert out["variants"]["dv"][0]["priorities"] == [1.0, 1.0, 1.0]
     # The numbers are the explicitly swapped run's, not the run's own.
     sets = np.array(PAPER_PRIORITY_SETS)

@@ -221,6 +221,11 @@ class TrainConfig:
     best_window: int = 100
     """Model selection: best mean total reward over this many recent episodes."""
 
+    @property
+    def learns_decision_values(self) -> bool:
+        """Whether training this config trains the decision-value heads and scalings."""
+        return self.decision_values or self.decision_value_losses == "always"
+
     def __post_init__(self) -> None:
         for name in ("total_steps", "num_envs", "replay_size", "batch_size", "chunk_steps"):
             value = getattr(self, name)

@@ -130,13 +130,25 @@ def print_summary(title: str, rows: list[dict]) -> None:
 
 
 def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best"):
-    """`run` with some objective modules taken from other runs: {"fc": other_run_dir, ...}."""
+    """`run` with some objective modules taken from other runs: {"fc": other_run_dir, ...}.
+    A module whose run learned no decision values (MODQN) brings its untrained decision value
+    into an agent that acts on them (MODQN-DV): that is allowed, and said."""
     import dataclasses
+    import warnings
 
-    from modqn.checkpoint import load_modules
+    from modqn.checkpoint import RunWarning, load_modules, read_config
     from modqn.evaluation import swap_modules
 
     replacements = load_modules(swaps, len(run.seeds), which, view=run.config.network.view)
+    if run.config.train.decision_values:
+        for objective, source in swaps.items():
+            if not read_config(source).train.learns_decision_values:
+                warnings.warn(
+                    f"--swap {objective}={source}: that run (MODQN) learned no decision values, "
+                    f"so its d_{objective} in this MODQN-DV agent is its initialisation's",
+                    RunWarning,
+                    stacklevel=2,
+                )
     return dataclasses.replace(run, params=swap_modules(run.params, replacements))
 
 

@@ -180,7 +180,8 @@ def make_train(config: Config) -> Trainer:
     def learn(state: TrainState, key: jax.Array) -> TrainState:
         """`updates_per_iteration` gradient steps, each on one shared minibatch. MODQN learns
         no decision values, unless `decision_value_losses` is 'always'."""
-        learn_dv = state.use_decision_values | (tc.decision_value_losses == "always")
+        learn_dv = state.use_decision_values | (tc.decision_value_losses == "always")  # as
+        # TrainConfig.learns_decision_values, with the variant an array of the state
 
         def one_update(i, learner_state):
             batch = replay_lib.sample(state.replay, jax.random.fold_in(key, i), tc.batch_size)
