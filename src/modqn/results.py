@@ -145,7 +145,7 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
             if not read_config(source).train.learns_decision_values:
                 warnings.warn(
                     f"--swap {objective}={source}: that run (MODQN) learned no decision values, "
-                    f"so its d_{objective} in this MODQN-DV agent is its initialisation's",
+                    f"so d_{objective} in this MODQN-DV agent comes from an untrained head",
                     RunWarning,
                     stacklevel=2,
                 )
