@@ -157,6 +157,12 @@ class NetworkConfig:
         )
 
 
+def learns_decision_values(decision_values, decision_value_losses: str):
+    """Whether a variant trains its decision values: MODQN-DV always, MODQN only with
+    `decision_value_losses` 'always'. `decision_values` is a bool, or an array in a program."""
+    return decision_values | (decision_value_losses == "always")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Learning hyperparameters (the paper's table, plus the reference's unstated choices)."""
@@ -224,7 +230,7 @@ class TrainConfig:
     @property
     def learns_decision_values(self) -> bool:
         """Whether training this config trains the decision-value heads and scalings."""
-        return self.decision_values or self.decision_value_losses == "always"
+        return bool(learns_decision_values(self.decision_values, self.decision_value_losses))
 
     def __post_init__(self) -> None:
         for name in ("total_steps", "num_envs", "replay_size", "batch_size", "chunk_steps"):

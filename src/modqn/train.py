@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from modqn import replay as replay_lib
-from modqn.config import Config
+from modqn.config import Config, learns_decision_values
 from modqn.env import Cleaner, EnvState
 from modqn.learner import LearnerState, init_learner, make_update, update_target
 from modqn.networks import make_network
@@ -180,8 +180,7 @@ def make_train(config: Config) -> Trainer:
     def learn(state: TrainState, key: jax.Array) -> TrainState:
         """`updates_per_iteration` gradient steps, each on one shared minibatch. MODQN learns
         no decision values, unless `decision_value_losses` is 'always'."""
-        learn_dv = state.use_decision_values | (tc.decision_value_losses == "always")  # as
-        # TrainConfig.learns_decision_values, with the variant an array of the state
+        learn_dv = learns_decision_values(state.use_decision_values, tc.decision_value_losses)
 
         def one_update(i, learner_state):
             batch = replay_lib.sample(state.replay, jax.random.fold_in(key, i), tc.batch_size)
