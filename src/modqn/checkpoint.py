@@ -360,13 +360,16 @@ def load_modules(
     which: Literal["best", "last"] = "best",
     flag: str = "--swap",
     view: tuple[str, int] | None = None,
+    acts_on_decision_values: bool = False,
 ) -> dict[int, Any]:
     """{objective: run folder} -> {objective index: that run's module params [num_seeds, ...]}.
 
     Seed i gets the module of the other run's seed i; a run of one seed lends its module to
     every seed. `flag` names the option in error messages. `view` (`NetworkConfig.view`), when
     given, must be the other run's: a module reads the view as it was trained to, and two
-    borders can give the same parameter shapes.
+    borders can give the same parameter shapes. With `acts_on_decision_values` (the modules
+    go into a MODQN-DV agent as they are), a module whose run learned no decision values
+    (MODQN) is allowed, and said: its decision value comes from an untrained head.
     """
     import jax.numpy as jnp
 
@@ -390,6 +393,13 @@ def load_modules(
             )
         if not isinstance(other.params, tuple):
             raise ConfigError(f"{flag} {objective}: {run_dir} uses a shared trunk (no modules)")
+        if acts_on_decision_values and not other.config.train.learns_decision_values:
+            warnings.warn(
+                f"{flag} {objective}={run_dir}: that run (MODQN) learned no decision values, "
+                f"so d_{objective} in this MODQN-DV agent comes from an untrained head",
+                RunWarning,
+                stacklevel=3,
+            )
         module = other.params[OBJECTIVE_SHORT.index(objective)]
         if len(other.seeds) == 1 and num_seeds > 1:
             module = jax.tree.map(lambda x: jnp.repeat(x, num_seeds, axis=0), module)

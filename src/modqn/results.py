@@ -134,21 +134,17 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
     A module whose run learned no decision values (MODQN) brings its untrained decision value
     into an agent that acts on them (MODQN-DV): that is allowed, and said."""
     import dataclasses
-    import warnings
 
-    from modqn.checkpoint import RunWarning, load_modules, read_config
+    from modqn.checkpoint import load_modules
     from modqn.evaluation import swap_modules
 
-    replacements = load_modules(swaps, len(run.seeds), which, view=run.config.network.view)
-    if run.config.train.decision_values:
-        for objective, source in swaps.items():
-            if not read_config(source).train.learns_decision_values:
-                warnings.warn(
-                    f"--swap {objective}={source}: that run (MODQN) learned no decision values, "
-                    f"so d_{objective} in this MODQN-DV agent comes from an untrained head",
-                    RunWarning,
-                    stacklevel=2,
-                )
+    replacements = load_modules(
+        swaps,
+        len(run.seeds),
+        which,
+        view=run.config.network.view,
+        acts_on_decision_values=run.config.train.decision_values,
+    )
     return dataclasses.replace(run, params=swap_modules(run.params, replacements))
 
 
