@@ -395,3 +395,40 @@ def test_a_one_seed_run_lends_its_module_to_every_seed(full_run, monkeypatch):
         np.testing.assert_array_equal(lent, np.repeat(own, 3, axis=0))
     with pytest.raises(ConfigError, match="--swap: unknown objective 'xx'"):
         checkpoint.load_modules({"xx": "one-seed-run"}, num_seeds=3)
+
+
+def test_a_frozen_module_without_decision_values_in_a_dv_agent_is_said(full_run, monkeypatch):
+    import modqn.checkpoint as checkpoint
+    from modqn.checkpoint import RunWarning
+    from modqn.runner import initial_modules
+
+    dv = load_run(full_run, "best")
+    nodv_config = CONFIG.replace(train=dataclasses.replace(CONFIG.train, decision_values=False))
+    assert not nodv_config.train.learns_decision_values
+    nodv = dataclasses.replace(dv, config=nodv_config)
+    monkeypatch.setattr(checkpoint, "load_run", lambda path, which="best": nodv)
+    adding = _adding_rg(full_run)  # ca and fc loaded and frozen
+    with pytest.warns(RunWarning) as said:
+        initial_modules(adding, 2)
+    assert sorted(str(w.message).split("=")[0] for w in said) == [
+        "train.init_modules ca",
+        "train.init_modules fc",
+    ]
+    assert all("learned no decision values" in str(w.message) for w in said)
+    assert "d_fc in this MODQN-DV agent comes from an untrained head" in str(said[-1].message)
+    # Not frozen, the decision value learns in this run; in a MODQN agent, it is not acted on.
+    only_ca = dataclasses.replace(adding.train, frozen=("ca",))
+    not_dv = dataclasses.replace(adding.train, decision_values=False)
+    for train in (only_ca, not_dv):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            initial_modules(adding.replace(train=train), 2)
+        assert [str(w.message).split("=")[0] for w in caught] == (
+            ["train.init_modules ca"] if train is only_ca else []
+        )
+    # A source that learned decision values is not said.
+    monkeypatch.setattr(checkpoint, "load_run", lambda path, which="best": dv)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        initial_modules(adding, 2)
+    assert not caught

@@ -27,6 +27,7 @@ import logging
 import os
 import sys
 import warnings
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -360,16 +361,17 @@ def load_modules(
     which: Literal["best", "last"] = "best",
     flag: str = "--swap",
     view: tuple[str, int] | None = None,
-    acts_on_decision_values: bool = False,
+    acting_on_decision_values: Collection[str] = (),
 ) -> dict[int, Any]:
     """{objective: run folder} -> {objective index: that run's module params [num_seeds, ...]}.
 
     Seed i gets the module of the other run's seed i; a run of one seed lends its module to
     every seed. `flag` names the option in error messages. `view` (`NetworkConfig.view`), when
     given, must be the other run's: a module reads the view as it was trained to, and two
-    borders can give the same parameter shapes. With `acts_on_decision_values` (the modules
-    go into a MODQN-DV agent as they are), a module whose run learned no decision values
-    (MODQN) is allowed, and said: its decision value comes from an untrained head.
+    borders can give the same parameter shapes. `acting_on_decision_values` names the
+    objectives whose module goes into a MODQN-DV agent to act as loaded (swapped in, or
+    frozen): such a module from a run that learned no decision values (MODQN) is allowed, and
+    said, since its decision value comes from an untrained head.
     """
     import jax.numpy as jnp
 
@@ -393,7 +395,7 @@ def load_modules(
             )
         if not isinstance(other.params, tuple):
             raise ConfigError(f"{flag} {objective}: {run_dir} uses a shared trunk (no modules)")
-        if acts_on_decision_values and not other.config.train.learns_decision_values:
+        if objective in acting_on_decision_values and not other.config.train.learns_decision_values:
             warnings.warn(
                 f"{flag} {objective}={run_dir}: that run (MODQN) learned no decision values, "
                 f"so d_{objective} in this MODQN-DV agent comes from an untrained head",

@@ -143,7 +143,7 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
         len(run.seeds),
         which,
         view=run.config.network.view,
-        acts_on_decision_values=run.config.train.decision_values,
+        acting_on_decision_values=tuple(swaps) if run.config.train.decision_values else (),
     )
     return dataclasses.replace(run, params=swap_modules(run.params, replacements))
 

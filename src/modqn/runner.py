@@ -162,7 +162,8 @@ def _flatten(data: dict, prefix: str = "") -> dict:
 def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -> dict:
     """The modules `train.init_modules` names ({objective index: params [seeds, ...]}), from
     their runs' best checkpoints, checked against this run's shapes. `replacing`: the folder
-    that `--force` will delete, which cannot be a source."""
+    that `--force` will delete, which cannot be a source. A MODQN module frozen in a MODQN-DV
+    agent keeps its untrained decision value: that is allowed, and said."""
     from modqn.evaluation import swap_modules
 
     sources = parse_module_sources(config.train.init_modules, "train.init_modules")
@@ -172,7 +173,13 @@ def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -
                 f"train.init_modules {objective}: {source} is the run folder that --force would "
                 "replace; train into another folder"
             )
-    modules = ckpt.load_modules(sources, seeds, flag="train.init_modules", view=config.network.view)
+    modules = ckpt.load_modules(
+        sources,
+        seeds,
+        flag="train.init_modules",
+        view=config.network.view,
+        acting_on_decision_values=config.train.frozen if config.train.decision_values else (),
+    )
     try:
         swap_modules(ckpt.abstract_params(config, seeds), modules)
     except ConfigError as error:
