@@ -12,8 +12,6 @@ from modqn.reporting import Table, headline_counts
 from modqn.reproduce import print_results, random_lines, reproduce
 from modqn.results import evaluate_loaded, evaluate_runs, summarise
 
-ALWAYS = {"decision_value_losses": "always"}  # MODQN's decision values learning, as before
-
 
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
@@ -71,7 +69,14 @@ def test_reproduce_refuses_a_finished_folder_of_other_settings(reproduced):
     with pytest.raises(ConfigError, match="the run has seeds \\[0, 1\\]"):
         reproduce("smoke", seeds=3, out=reproduced, episodes=2, progress=False)
     with pytest.raises(ConfigError, match="train.decision_value_losses \\(the run: 'variant'"):
-        reproduce("smoke", seeds=2, out=reproduced, episodes=2, progress=False, **ALWAYS)
+        reproduce(
+            "smoke",
+            seeds=2,
+            out=reproduced,
+            episodes=2,
+            progress=False,
+            decision_value_losses="always",  # MODQN's decision values learning, as before
+        )
     assert (reproduced / "dv" / "metrics.csv").read_text() == before
 
 
