@@ -2,13 +2,15 @@
 policy) from the JSON of `modqn evaluate`, for runs that several `modqn train` calls trained.
 
 modqn evaluate DV_RUN [DV_RUN ...] NODV_RUN [NODV_RUN ...] --random --json > evaluation.json
-python analysis/evaluation_summary.py evaluation.json [more.json ...]
+python analysis/evaluation_summary.py evaluation.json [more.json ...] [--out DIR]
 
 `modqn reproduce` trains all seeds of a variant in one run folder; this pools the models of
 every run folder of a variant instead (the JSON's per_model), with the same arithmetic. Several
 JSON files pool their models too, if they were evaluated alike (episodes, evaluation seed and
 episode length, checkpoint, priority sets, and so the same layouts and random policy): each
-model's returns depend on the model and those settings alone.
+model's returns depend on the model and those settings alone. With `--out DIR`, the pooled
+models' tables are written there as `modqn reproduce` writes its own (tables.md with the
+headline counts, comparison.md beside the paper's numbers, tables.csv, table_*.tex).
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ import numpy as np
 
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.morl_metrics import morl_summary
-from modqn.reporting import headline_counts, make_table
-from modqn.reproduce import random_lines, seeds_beating_random
+from modqn.paper_results import paper_priority_sets, paper_sums
+from modqn.reporting import Table, headline_counts, make_table
+from modqn.reproduce import random_lines, seeds_beating_random, write_reports
 from modqn.results import VARIANTS
 
 SAME = ("episodes", "eval_seed", "max_steps", "which", "random_policy")
@@ -52,6 +55,7 @@ def pooled(results: list[dict], names: list[str]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("evaluation", nargs="+")
+    parser.add_argument("--out", type=Path, help="write the paper's tables of the pooled models")
     args = parser.parse_args()
     results = [json.loads(Path(path).read_text()) for path in args.evaluation]
     result = pooled(results, args.evaluation)
@@ -67,6 +71,18 @@ def main() -> None:
         print("headline counts:", headline_counts(tables["dv"], tables["nodv"]))
         morl = morl_summary({v: t.sums[:, :3] for v, t in tables.items()}, sets)
         print("MORL figures:", json.dumps(morl))
+        if args.out is not None:
+            if not np.array_equal(sets, paper_priority_sets()):
+                raise SystemExit("--out: the tables need the paper's ten priority sets, in order")
+            args.out.mkdir(parents=True, exist_ok=True)
+            paper = {
+                v: Table(f"paper {VARIANTS[v]}", paper_priority_sets(), paper_sums(v))
+                for v in VARIANTS
+            }
+            write_reports(args.out, tables, paper)
+            print(f"tables written to {args.out}")
+    elif args.out is not None:
+        raise SystemExit("--out: the tables need both variants and the paper's priority sets")
     if "random_policy" in result:
         random = result["random_policy"]
         better = seeds_beating_random(per_model, np.array([random[o] for o in OBJECTIVE_SHORT]))
