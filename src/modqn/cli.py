@@ -48,7 +48,8 @@ class TrainArgs:
 
     config: Annotated[Config, tyro.conf.arg(name="")]
     variant: Literal["dv", "nodv"] = "dv"
-    """dv: decision values on (MODQN-DV); nodv: every d_i = 1 (MODQN)."""
+    """dv: decision values on (MODQN-DV); nodv: every d_i = 1, and no decision values learned
+    unless train.decision_value_losses is 'always' (MODQN)."""
     seeds: int = 1
     """Number of seeds trained together in one vmapped program."""
     seed: int = 0
