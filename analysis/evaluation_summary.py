@@ -2,13 +2,15 @@
 policy) from the JSON of `modqn evaluate`, for runs that several `modqn train` calls trained.
 
 modqn evaluate DV_RUN [DV_RUN ...] NODV_RUN [NODV_RUN ...] --random --json > evaluation.json
-python analysis/evaluation_summary.py evaluation.json [more.json ...] [--out DIR]
+python analysis/evaluation_summary.py evaluation.json [more.json[:dv|:nodv] ...] [--out DIR]
 
 `modqn reproduce` trains all seeds of a variant in one run folder; this pools the models of
 every run folder of a variant instead (the JSON's per_model), with the same arithmetic. Several
 JSON files pool their models too, if they were evaluated alike (episodes, evaluation seed and
 episode length, checkpoint, priority sets, and so the same layouts and random policy): each
-model's returns depend on the model and those settings alone. With `--out DIR`, the pooled
+model's returns depend on the model and those settings alone. A file named with `:dv` or
+`:nodv` gives only that variant's models (a variant trained again replaces the other's). With
+`--out DIR`, the pooled
 models' tables are written there as `modqn reproduce` writes its own (tables.md with the
 headline counts, comparison.md beside the paper's numbers, tables.csv, table_*.tex).
 """
@@ -52,12 +54,28 @@ def pooled(results: list[dict], names: list[str]) -> dict:
     return out
 
 
+def read_evaluation(name: str) -> dict:
+    """A `modqn evaluate --json` file; FILE:VARIANT keeps that variant's models only."""
+    path, _, variant = name.rpartition(":")
+    if variant not in VARIANTS:
+        return json.loads(Path(name).read_text())
+    result = json.loads(Path(path).read_text())
+    if variant not in result["per_model"]:
+        raise SystemExit(f"{name}: {path} has no {variant} models")
+    return {
+        **result,
+        "variants": {variant: result["variants"][variant]},
+        "per_model": {variant: result["per_model"][variant]},
+        "runs": [run for run in result["runs"] if run["variant"] == variant],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("evaluation", nargs="+")
     parser.add_argument("--out", type=Path, help="write the paper's tables of the pooled models")
     args = parser.parse_args()
-    results = [json.loads(Path(path).read_text()) for path in args.evaluation]
+    results = [read_evaluation(name) for name in args.evaluation]
     result = pooled(results, args.evaluation)
     sets = np.array([row["priorities"] for row in next(iter(result["variants"].values()))])
     per_model = {v: np.array(m) for v, m in result["per_model"].items()}  # [M, P, O]
