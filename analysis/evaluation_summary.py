@@ -3,6 +3,7 @@ policy) from the JSON of `modqn evaluate`, for runs that several `modqn train` c
 
 modqn evaluate DV_RUN [DV_RUN ...] NODV_RUN [NODV_RUN ...] --random --json > evaluation.json
 python analysis/evaluation_summary.py evaluation.json [more.json[:dv|:nodv] ...] [--out DIR]
+    [--bootstrap N]
 
 `modqn reproduce` trains all seeds of a variant in one run folder; this pools the models of
 every run folder of a variant instead (the JSON's per_model), with the same arithmetic. Several
@@ -12,7 +13,9 @@ model's returns depend on the model and those settings alone. A file named with 
 `:nodv` gives only that variant's models (a variant trained again replaces the other's). With
 `--out DIR`, the pooled
 models' tables are written there as `modqn reproduce` writes its own (tables.md with the
-headline counts, comparison.md beside the paper's numbers, tables.csv, table_*.tex).
+headline counts, comparison.md beside the paper's numbers, tables.csv, table_*.tex). With
+`--bootstrap N`, the counts' spread over the seeds: each variant's models drawn again with
+replacement, N times, and the counts' 5th, 50th and 95th percentiles printed.
 """
 
 from __future__ import annotations
@@ -70,10 +73,31 @@ def read_evaluation(name: str) -> dict:
     }
 
 
+def bootstrap_counts(per_model: dict[str, np.ndarray], sets: np.ndarray, n: int) -> dict:
+    """{count: (5th, 50th, 95th percentile)} of the headline counts and of the sets where
+    MODQN-DV's total is higher, over `n` draws of each variant's models with replacement."""
+    rng = np.random.default_rng(0)
+    draws: dict[str, list[int]] = {}
+    for _ in range(n):
+        tables = {
+            v: make_table(VARIANTS[v], sets, m[rng.integers(len(m), size=len(m))].mean(axis=0))
+            for v, m in per_model.items()
+        }
+        counts = headline_counts(tables["dv"], tables["nodv"])
+        counts["sets_where_dv_total_is_higher"] = int(
+            np.sum(tables["dv"].sums[:, 3] > tables["nodv"].sums[:, 3])
+        )
+        for key, value in counts.items():
+            if not key.endswith("cases"):  # the same in every draw
+                draws.setdefault(key, []).append(value)
+    return {k: tuple(np.percentile(v, (5, 50, 95)).tolist()) for k, v in draws.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("evaluation", nargs="+")
     parser.add_argument("--out", type=Path, help="write the paper's tables of the pooled models")
+    parser.add_argument("--bootstrap", type=int, default=0, help="draws of the seeds (0: none)")
     args = parser.parse_args()
     results = [read_evaluation(name) for name in args.evaluation]
     result = pooled(results, args.evaluation)
@@ -87,6 +111,13 @@ def main() -> None:
         print(f"{VARIANTS[v]}: {len(m)} models; at {sets[0].tolist()}: {sums}")
     if set(tables) == {"dv", "nodv"} and len(sets) > 1:
         print("headline counts:", headline_counts(tables["dv"], tables["nodv"]))
+        higher = int(np.sum(tables["dv"].sums[:, 3] > tables["nodv"].sums[:, 3]))
+        print(f"sets where MODQN-DV's total is higher: {higher} of {len(sets)}")
+        if args.bootstrap > 0:
+            spread = bootstrap_counts(per_model, sets, args.bootstrap)
+            print(f"over {args.bootstrap} draws of the seeds, 5th / 50th / 95th percentiles:")
+            for key, (low, mid, high) in spread.items():
+                print(f"  {key}: {low:g} / {mid:g} / {high:g}")
         morl = morl_summary({v: t.sums[:, :3] for v, t in tables.items()}, sets)
         print("MORL figures:", json.dumps(morl))
         if args.out is not None:
