@@ -1,6 +1,8 @@
 """Checkpoint stores: packed saves, damage caught by checksums, checkpoints written before
 packing."""
 
+import re
+
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 import pytest
@@ -53,9 +55,12 @@ def test_bytes_changed_on_disk_are_caught_and_the_previous_checkpoint_restores(t
     data[len(data) // 2] ^= 0xFF
     data_file.write_bytes(bytes(data))
     store = CheckpointStore(tmp_path, keep=3)
-    with pytest.warns(UserWarning, match="checkpoints/2 is damaged \\(ChecksumError"):
+    with pytest.warns(UserWarning) as said:
         step, state, best, restored_meta = store.restore_latest(tree, tree["w"])
     store.close()
+    damaged, moved = (str(w.message) for w in said)
+    assert re.search("checkpoints/2 is damaged \\(ChecksumError", damaged)
+    assert re.search("resuming from step 1: moved checkpoints/2, best/2 to .*set_aside$", moved)
     assert step == 1 and restored_meta == meta  # the checksums are not part of the meta
     _assert_bits_equal(state, tree)
     assert (tmp_path / "set_aside" / "checkpoints" / "2").is_dir()

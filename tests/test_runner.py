@@ -148,8 +148,19 @@ def test_a_run_without_older_best_params_resumes_with_a_stand_in(full_run, tmp_p
             shutil.rmtree(step)
     _damage(run, latest)
     starts = _chunk_starts(monkeypatch)
-    with pytest.warns(UserWarning, match="stand in, and model selection starts again"):
+    with pytest.warns(UserWarning) as said:
         train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    messages = sorted(str(w.message) for w in said)
+    patterns = (
+        f"checkpoint .*checkpoints/{latest} is damaged \\(JSONDecodeError",
+        f"params of checkpoint {latest - CONFIG.train.chunk_steps} stand in, and model "
+        "selection starts again",
+        f"resuming from step {latest - CONFIG.train.chunk_steps}: moved checkpoints/{latest}, "
+        f"best/{latest} to .*set_aside$",
+    )
+    assert len(messages) == len(patterns), messages
+    for pattern in patterns:
+        assert sum(bool(re.search(pattern, m)) for m in messages) == 1, (pattern, messages)
     assert starts == [latest - CONFIG.train.chunk_steps]
     assert read_metrics(run / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
