@@ -11,9 +11,9 @@ JSON files pool their models too, if they were evaluated alike (episodes, evalua
 episode length, checkpoint, priority sets, and so the same layouts and random policy): each
 model's returns depend on the model and those settings alone. A file named with `:dv` or
 `:nodv` gives only that variant's models (a variant trained again replaces the other's). With
-`--out DIR`, the pooled
-models' tables are written there as `modqn reproduce` writes its own (tables.md with the
-headline counts, comparison.md beside the paper's numbers, tables.csv, table_*.tex). With
+`--out DIR`, the pooled models' tables are written there as `modqn reproduce` writes its own
+(tables.md with the headline counts, comparison.md beside the paper's numbers, tables.csv,
+table_*.tex). With
 `--bootstrap N`, the counts' spread over the seeds: each variant's models drawn again with
 replacement, N times, and the counts' 5th, 50th and 95th percentiles printed.
 """
@@ -73,6 +73,10 @@ def read_evaluation(name: str) -> dict:
     }
 
 
+def sets_where_dv_total_is_higher(tables: dict[str, Table]) -> int:
+    return int(np.sum(tables["dv"].sums[:, 3] > tables["nodv"].sums[:, 3]))
+
+
 def bootstrap_counts(per_model: dict[str, np.ndarray], sets: np.ndarray, n: int) -> dict:
     """{count: (5th, 50th, 95th percentile)} of the headline counts and of the sets where
     MODQN-DV's total is higher, over `n` draws of each variant's models with replacement."""
@@ -84,9 +88,7 @@ def bootstrap_counts(per_model: dict[str, np.ndarray], sets: np.ndarray, n: int)
             for v, m in per_model.items()
         }
         counts = headline_counts(tables["dv"], tables["nodv"])
-        counts["sets_where_dv_total_is_higher"] = int(
-            np.sum(tables["dv"].sums[:, 3] > tables["nodv"].sums[:, 3])
-        )
+        counts["sets_where_dv_total_is_higher"] = sets_where_dv_total_is_higher(tables)
         for key, value in counts.items():
             if not key.endswith("cases"):  # the same in every draw
                 draws.setdefault(key, []).append(value)
@@ -103,6 +105,12 @@ def main() -> None:
     result = pooled(results, args.evaluation)
     sets = np.array([row["priorities"] for row in next(iter(result["variants"].values()))])
     per_model = {v: np.array(m) for v, m in result["per_model"].items()}  # [M, P, O]
+    if args.bootstrap < 0:
+        raise SystemExit(f"--bootstrap: must be 0 or more, got {args.bootstrap}")
+    if args.out is not None and (
+        set(per_model) != {"dv", "nodv"} or not np.array_equal(sets, paper_priority_sets())
+    ):
+        raise SystemExit("--out: the tables need both variants and the paper's ten priority sets")
     tables = {v: make_table(VARIANTS[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
     print(f"{result['episodes']} episodes per model and priority set")
     for v, m in per_model.items():
@@ -111,7 +119,7 @@ def main() -> None:
         print(f"{VARIANTS[v]}: {len(m)} models; at {sets[0].tolist()}: {sums}")
     if set(tables) == {"dv", "nodv"} and len(sets) > 1:
         print("headline counts:", headline_counts(tables["dv"], tables["nodv"]))
-        higher = int(np.sum(tables["dv"].sums[:, 3] > tables["nodv"].sums[:, 3]))
+        higher = sets_where_dv_total_is_higher(tables)
         print(f"sets where MODQN-DV's total is higher: {higher} of {len(sets)}")
         if args.bootstrap > 0:
             spread = bootstrap_counts(per_model, sets, args.bootstrap)
@@ -121,8 +129,6 @@ def main() -> None:
         morl = morl_summary({v: t.sums[:, :3] for v, t in tables.items()}, sets)
         print("MORL figures:", json.dumps(morl))
         if args.out is not None:
-            if not np.array_equal(sets, paper_priority_sets()):
-                raise SystemExit("--out: the tables need the paper's ten priority sets, in order")
             args.out.mkdir(parents=True, exist_ok=True)
             paper = {
                 v: Table(f"paper {VARIANTS[v]}", paper_priority_sets(), paper_sums(v))
@@ -130,8 +136,6 @@ def main() -> None:
             }
             write_reports(args.out, tables, paper)
             print(f"tables written to {args.out}")
-    elif args.out is not None:
-        raise SystemExit("--out: the tables need both variants and the paper's priority sets")
     if "random_policy" in result:
         random = result["random_policy"]
         better = seeds_beating_random(per_model, np.array([random[o] for o in OBJECTIVE_SHORT]))
