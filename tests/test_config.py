@@ -30,6 +30,7 @@ from modqn.config import (
         ({"num_envs": 3}, "train.num_envs"),
         ({"grad_clip": "per_layer"}, "train.grad_clip"),
         ({"decision_value_losses": "never"}, "train.decision_value_losses"),
+        ({"seed_layout": "pmap"}, "train.seed_layout"),
         ({"frozen": ("ca", "xx")}, "train.frozen"),
         ({"frozen": ("fc", "fc")}, "train.frozen"),
         ({"frozen": ("ca", "fc", "rg")}, "train.frozen"),
@@ -94,6 +95,12 @@ def test_a_config_written_before_decision_value_losses_keeps_modqns_learning_the
     data = Config.quick().to_dict()
     assert data["train"].pop("decision_value_losses") == "variant"
     assert Config.from_dict(data).train.decision_value_losses == "always"
+
+
+def test_a_config_written_before_seed_layout_keeps_its_seeds_vmapped():
+    data = Config.quick().to_dict()
+    assert data["train"].pop("seed_layout") == "auto"
+    assert Config.from_dict(data).train.seed_layout == "vmap"
 
 
 def test_check_priorities():

@@ -8,7 +8,7 @@ import pytest
 from modqn.config import Config, EnvConfig, NetworkConfig, TrainConfig
 from modqn.env import make_state, render_observation
 from modqn.env.constants import NUM_DIRT, REST_DISTANCE
-from modqn.train import linear_epsilon, make_train, seed_keys
+from modqn.train import linear_epsilon, make_train, over_seeds, seed_keys
 
 CONFIG = Config(
     env=EnvConfig(max_steps=30),
@@ -122,6 +122,31 @@ def test_vmapped_seeds_equal_separate_runs(trainer, init, chunk, vmapped_train):
             strict=True,
         ):
             np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)  # batched kernels
+
+
+def test_mapped_seeds_equal_separate_runs_bit_for_bit(trainer, init, chunk):
+    keys = seed_keys(3, 2)
+    mapped = jax.jit(over_seeds(trainer.run_chunk, "map"))
+    both = jax.jit(jax.vmap(trainer.init))(keys)
+    alone = [init(k) for k in keys]
+    for c in range(trainer.num_chunks):
+        t0 = jnp.int32(c * CONFIG.train.chunk_steps)
+        both, metrics = mapped(both, t0)
+        alone = [chunk(a, t0)[0] for a in alone]
+    assert metrics.done.shape == (2, trainer.iterations_per_chunk, 1)
+    for i, a in enumerate(alone):
+        assert _same(a, jax.tree.map(lambda v, i=i: v[i], both))
+
+
+@pytest.mark.parametrize("backend", ["cpu", "gpu"])
+def test_auto_seed_layout_maps_on_cpu_and_vmaps_elsewhere(trainer, backend):
+    states = jax.eval_shape(jax.vmap(trainer.init), seed_keys(0, 3))
+    run = over_seeds(trainer.run_chunk, "auto", backend=backend)
+    eqns = jax.make_jaxpr(run)(states, jnp.int32(0)).eqns
+    loops = [e.params["length"] for e in eqns if e.primitive.name == "scan"]
+    # map: one loop over the 3 seeds; vmap: the chunk's own loop over its steps, batched.
+    assert loops == ([3] if backend == "cpu" else [trainer.iterations_per_chunk])
+    assert trainer.iterations_per_chunk != 3
 
 
 def test_replay_keeps_every_objective_reward(init, chunk):

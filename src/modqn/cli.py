@@ -51,7 +51,7 @@ class TrainArgs:
     """dv: decision values on (MODQN-DV); nodv: every d_i = 1, and no decision values learned
     unless train.decision_value_losses is 'always' (MODQN)."""
     seeds: int = 1
-    """Number of seeds trained together in one vmapped program."""
+    """Number of seeds trained together in one program (train.seed_layout says how)."""
     seed: int = 0
     """First seed; seeds are seed, seed+1, ..."""
     out: Path | None = None

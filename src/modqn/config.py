@@ -219,6 +219,11 @@ class TrainConfig:
     """OBJECTIVE=RUN_DIR: start that objective's module from another run's best checkpoint."""
     frozen: tuple[str, ...] = ()
     """Objectives (ca, fc, rg) whose modules do not learn: they act as initialised or loaded."""
+    seed_layout: Literal["auto", "vmap", "map"] = "auto"
+    """How the seeds of one run share a program: 'vmap' batches them (wide kernels: GPUs);
+    'map' runs them one after another in a `lax.map` (each seed's numbers are then those of a
+    one-seed run, bit for bit); 'auto': map on CPU, where batched seeds cost more per seed than
+    one (docs/performance.md), vmap elsewhere."""
     chunk_steps: int = 10_000
     """Environment steps per jitted chunk (progress, metrics, checkpoints and model selection in
     between: the reference checked its best model every 10,000 steps, the paper preset's value)."""
@@ -269,6 +274,11 @@ class TrainConfig:
             f"must be variant or always, got {self.decision_value_losses!r}",
         )
         _require(self.mu_scale >= 0, "train.mu_scale", "must be non-negative")
+        _require(
+            self.seed_layout in ("auto", "vmap", "map"),
+            "train.seed_layout",
+            f"must be auto, vmap or map, got {self.seed_layout!r}",
+        )
         _require(
             self.exploration in ("per_objective", "epsilon_greedy"),
             "train.exploration",
@@ -406,6 +416,8 @@ class Config:
             train.setdefault("grad_clip", "global")
             # ... and before train.decision_value_losses existed, MODQN's decision values learned.
             train.setdefault("decision_value_losses", "always")
+            # ... and before train.seed_layout existed, the seeds were vmapped.
+            train.setdefault("seed_layout", "vmap")
             train["priorities"] = tuple(train["priorities"])
             for name in ("init_modules", "frozen"):  # lists in JSON; absent in older configs
                 train[name] = tuple(train.get(name, ()))

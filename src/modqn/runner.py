@@ -16,7 +16,7 @@ import numpy as np
 from modqn import checkpoint as ckpt
 from modqn.config import Config, ConfigError, EvalConfig, parse_module_sources
 from modqn.env.constants import OBJECTIVE_SHORT
-from modqn.train import StepMetrics, make_train, seed_keys
+from modqn.train import StepMetrics, make_train, over_seeds, seed_keys
 from modqn.tree import committed, where_leading
 
 PLOT_EVERY_S = 300.0
@@ -31,7 +31,8 @@ METRIC_COLUMNS = (
 
 
 def compiled_trainer(config: Config):
-    """Jitted, seed-vmapped `init(keys)` and `run_chunk(states, t0)` for `config`.
+    """Jitted `init(keys)` and `run_chunk(states, t0)` for `config`, over a leading seed axis
+    (`train.seed_layout`).
 
     The variant and the priorities are array inputs, so configs that differ only in them
     (MODQN-DV and MODQN, say) share one compilation; so do configs that differ only in what
@@ -60,7 +61,7 @@ def compiled_trainer(config: Config):
 def _compiled(config: Config):
     trainer = make_train(config)
     init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
-    run_chunk = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)), donate_argnums=0)
+    run_chunk = jax.jit(over_seeds(trainer.run_chunk, config.train.seed_layout), donate_argnums=0)
     return init, run_chunk
 
 
@@ -261,7 +262,8 @@ def train_run(
     force: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Train `seeds` seeds of `config` in one vmapped program, writing the run folder `out`.
+    """Train `seeds` seeds of `config` in one program (`train.seed_layout`), writing the run
+    folder `out`.
 
     A fresh run starts the modules of `train.init_modules` (online and target networks) from
     the runs named there; a resumed run continues from its own checkpoint (or, stopped before

@@ -1,4 +1,4 @@
-"""The MODQN(-DV) training loop: `make_train(config) -> train(key)`, jitted, vmappable over seeds.
+"""The MODQN(-DV) training loop: `make_train(config) -> train(key)`, jitted, over seeds.
 
 The loop is the paper's algorithm (section "Learning"): act with the scalarised, decision-value
 and priority-weighted Q-vector, store the transition with every objective's reward, and every
@@ -7,7 +7,8 @@ target networks every `target_update_period` steps.
 
 Schedules are driven by the global environment step `t`, which is passed in from outside the
 per-seed computation (never carried per seed), so that vmapping over seeds keeps `lax.cond`
-a real branch instead of computing both sides.
+a real branch instead of computing both sides. `over_seeds` runs several seeds in one program,
+vmapped or one after another (`train.seed_layout`).
 """
 
 from __future__ import annotations
@@ -216,6 +217,21 @@ def make_train(config: Config) -> Trainer:
         return jax.lax.scan(run_chunk, init(key), starts)
 
     return Trainer(init, run_chunk, train, iterations_per_chunk, num_chunks)
+
+
+def over_seeds(
+    run_chunk: Callable[[TrainState, jax.Array], tuple[TrainState, StepMetrics]],
+    seed_layout: str,
+    backend: str | None = None,
+) -> Callable[[TrainState, jax.Array], tuple[TrainState, StepMetrics]]:
+    """`run_chunk(states, t0)` for states with a leading seed axis, as `train.seed_layout`
+    says: `vmap` (one batched program) or `map` (a `lax.map`, one seed after another; the
+    same numbers as each seed run alone); 'auto' is map on CPU and vmap on other backends."""
+    if seed_layout == "auto":
+        seed_layout = "map" if (backend or jax.default_backend()) == "cpu" else "vmap"
+    if seed_layout == "vmap":
+        return jax.vmap(run_chunk, in_axes=(0, None))
+    return lambda states, t0: jax.lax.map(lambda state: run_chunk(state, t0), states)
 
 
 def seed_keys(seed: int, num_seeds: int) -> jax.Array:

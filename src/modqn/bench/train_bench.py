@@ -150,12 +150,12 @@ def _seeds_ms_per_seed(config: Config, counts: Sequence[int], rounds: int) -> di
 def loop_timer(
     config: Config, steps: int = 500, num_seeds: int = 1, replay_size: int | None = None
 ) -> Callable[[], float]:
-    """Compile a training chunk of `num_seeds` seeds (vmapped past one, as `modqn train
-    --seeds` runs them) and fill the replay memory (`replay_size`, default `steps`); returns a
-    function that times the next chunk, in whole-loop environment steps per second per seed
-    (acting, env, replay, updates), past the warm-up so that every `train_period` steps include
-    a gradient update. Each call goes on from where the last one ended."""
-    from modqn.train import make_train, seed_keys
+    """Compile a training chunk of `num_seeds` seeds (past one, as `modqn train --seeds` runs
+    them: `train.seed_layout`) and fill the replay memory (`replay_size`, default `steps`);
+    returns a function that times the next chunk, in whole-loop environment steps per second
+    per seed (acting, env, replay, updates), past the warm-up so that every `train_period`
+    steps include a gradient update. Each call goes on from where the last one ended."""
+    from modqn.train import make_train, over_seeds, seed_keys
 
     train = dataclasses.replace(
         config.train,
@@ -169,7 +169,7 @@ def loop_timer(
         run_chunk = jax.jit(trainer.run_chunk)
         state = trainer.init(jax.random.PRNGKey(0))
     else:
-        run_chunk = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None)))
+        run_chunk = jax.jit(over_seeds(trainer.run_chunk, config.train.seed_layout))
         state = jax.vmap(trainer.init)(seed_keys(0, num_seeds))
     state, _ = run_chunk(state, jnp.int32(0))  # compile, fill the memory
     jax.block_until_ready(state)
@@ -208,6 +208,17 @@ def _update_worker(argv: list[str]) -> None:
     _ready_then_time(lambda: _time_ms(call, 20))
 
 
+def _seeds_loop_worker(argv: list[str]) -> None:
+    """A pinned process of benchmarks/seed_layout.py: the quick preset's loop of `argv[1]`
+    seeds laid out as `argv[0]` (vmap or map), median steps per second per seed of `argv[2]`
+    chunks of 400 steps."""
+    layout, num_seeds, chunks = argv[0], int(argv[1]), int(argv[2])
+    config = Config.quick()
+    config = config.replace(train=dataclasses.replace(config.train, seed_layout=layout))
+    timed = loop_timer(config, steps=400, num_seeds=num_seeds, replay_size=10_000)
+    _ready_then_time(lambda: float(np.median([timed() for _ in range(chunks)])))
+
+
 def _ready_then_time(timed: Callable[[], float]) -> None:
     """Say "ready" (compiled and set up), wait for a line on stdin, print `timed()`."""
     print("ready", flush=True)
@@ -221,15 +232,26 @@ def pinned_all_at_once(worker: str, padding: str, border: int = 0) -> list[float
     every one is set up; None with fewer than 2 cores to pin to."""
     import os
 
-    from modqn.parallel import core_groups, pinned_python, wait_or_kill
-
     if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
         return None
-    cores = os.sched_getaffinity(0)
+    cores = len(os.sched_getaffinity(0))
+    return pinned_at_once(worker, [[padding, str(border)]] * cores)
+
+
+def pinned_at_once(worker: str, args: list[list[str]]) -> list[float]:
+    """`worker(args[i])`'s figure in process i, the processes pinned to this process's cores
+    split into `len(args)` groups, all timed at the same moment once every one is set up."""
+    import os
+
+    from modqn.parallel import core_groups, pinned_python, wait_or_kill
+
+    groups = core_groups(len(args), os.sched_getaffinity(0))
+    if groups is None:
+        raise RuntimeError(f"{len(args)} pinned processes need as many cores")
     pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "text": True}
     procs = [
-        pinned_python(g, "modqn.bench.train_bench", worker, [padding, str(border)], **pipes)
-        for g in core_groups(len(cores), cores)
+        pinned_python(g, "modqn.bench.train_bench", worker, a, **pipes)
+        for g, a in zip(groups, args, strict=True)
     ]
     try:
         for p in procs:
