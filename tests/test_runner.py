@@ -55,6 +55,15 @@ def test_run_folder_contents(full_run):
     assert all(leaf.shape[0] == 2 for leaf in _leaves(run.params))
 
 
+def test_a_seed_trains_the_same_beside_other_seeds(full_run, tmp_path):
+    # On CPU the seeds are mapped (train.seed_layout 'auto'), one after another.
+    alone = train_run(CONFIG, tmp_path / "alone", seeds=1, progress=False)
+    first_of_two = [r for r in read_metrics(full_run / "metrics.csv") if r["seed"] == "0"]
+    assert read_metrics(alone / "metrics.csv") == first_of_two
+    two, one = load_run(full_run, "last"), load_run(alone, "last")
+    _assert_same_params(jax.tree.map(lambda x: x[:1], two.params), one.params)
+
+
 def _chunk_starts(monkeypatch) -> list[int]:
     """The start step t0 of every training chunk that train_run runs from now on."""
     import modqn.runner as runner

@@ -221,9 +221,9 @@ class TrainConfig:
     """Objectives (ca, fc, rg) whose modules do not learn: they act as initialised or loaded."""
     seed_layout: Literal["auto", "vmap", "map"] = "auto"
     """How the seeds of one run share a program: 'vmap' batches them (wide kernels: GPUs);
-    'map' runs them one after another in a `lax.map` (each seed's numbers are then those of a
-    one-seed run, bit for bit); 'auto': map on CPU, where batched seeds cost more per seed than
-    one (docs/performance.md), vmap elsewhere."""
+    'map' runs them one after another in a `lax.map` (a seed then trains bit for bit as it
+    would with any other number of seeds beside it); 'auto': map on CPU, where batched seeds
+    cost more per seed (docs/performance.md), vmap elsewhere."""
     chunk_steps: int = 10_000
     """Environment steps per jitted chunk (progress, metrics, checkpoints and model selection in
     between: the reference checked its best model every 10,000 steps, the paper preset's value)."""

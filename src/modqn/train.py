@@ -225,8 +225,8 @@ def over_seeds(
     backend: str | None = None,
 ) -> Callable[[TrainState, jax.Array], tuple[TrainState, StepMetrics]]:
     """`run_chunk(states, t0)` for states with a leading seed axis, as `train.seed_layout`
-    says: `vmap` (one batched program) or `map` (a `lax.map`, one seed after another; the
-    same numbers as each seed run alone); 'auto' is map on CPU and vmap on other backends."""
+    says: `vmap` (one batched program) or `map` (a `lax.map`, one seed after another, each
+    computing exactly what it computes alone); 'auto' is map on CPU and vmap elsewhere."""
     if seed_layout == "auto":
         seed_layout = "map" if (backend or jax.default_backend()) == "cpu" else "vmap"
     if seed_layout == "vmap":
