@@ -291,9 +291,11 @@ def test_fresh_and_resumed_runs_share_one_compiled_chunk(full_run, tmp_path):
     from modqn.runner import compiled_trainer
 
     _, run_chunk = compiled_trainer(CONFIG)
+    compiled = run_chunk._cache_size()  # full_run's 2 seeds (and other tests' seed counts)
+    assert compiled >= 1
     part = train_run(_with_steps(200), tmp_path / "part", seeds=2, progress=False)
     train_run(CONFIG, part, seeds=2, resume=True, progress=False)
-    assert run_chunk._cache_size() == 1  # every chunk of full_run, the part and its resumption
+    assert run_chunk._cache_size() == compiled  # the part and its resumption compile nothing
 
 
 def test_the_variant_and_the_priorities_reach_the_training_state():
