@@ -56,7 +56,8 @@ def test_run_folder_contents(full_run):
 
 
 def test_a_seed_trains_the_same_beside_other_seeds(full_run, tmp_path):
-    # On CPU the seeds are mapped (train.seed_layout 'auto'), one after another.
+    if jax.default_backend() != "cpu":
+        pytest.skip("train.seed_layout 'auto' maps the seeds on CPU only")
     alone = train_run(CONFIG, tmp_path / "alone", seeds=1, progress=False)
     first_of_two = [r for r in read_metrics(full_run / "metrics.csv") if r["seed"] == "0"]
     assert read_metrics(alone / "metrics.csv") == first_of_two

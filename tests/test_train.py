@@ -140,13 +140,13 @@ def test_mapped_seeds_equal_separate_runs_bit_for_bit(trainer, init, chunk):
 
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])
 def test_auto_seed_layout_maps_on_cpu_and_vmaps_elsewhere(trainer, backend):
+    assert trainer.iterations_per_chunk != 3  # else the two loops below could not be told apart
     states = jax.eval_shape(jax.vmap(trainer.init), seed_keys(0, 3))
     run = over_seeds(trainer.run_chunk, "auto", backend=backend)
     eqns = jax.make_jaxpr(run)(states, jnp.int32(0)).eqns
     loops = [e.params["length"] for e in eqns if e.primitive.name == "scan"]
     # map: one loop over the 3 seeds; vmap: the chunk's own loop over its steps, batched.
     assert loops == ([3] if backend == "cpu" else [trainer.iterations_per_chunk])
-    assert trainer.iterations_per_chunk != 3
 
 
 def test_replay_keeps_every_objective_reward(init, chunk):
