@@ -128,6 +128,13 @@ def test_bad_flag_fails_before_any_work(tmp_path):
     assert not out.exists()
 
 
+def test_a_negative_seed_is_named_and_nothing_is_written(tmp_path, capsys):
+    out = tmp_path / "bad"
+    assert main(["train", "--preset", "smoke", "--out", str(out), "--seed", "-1"]) == 2
+    assert "seed: the seeds must lie in [0, 2**32), got -1 to -1" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_unknown_command_and_help(capsys):
     assert main(["fly"]) == 2
     assert "unknown command" in capsys.readouterr().err

@@ -55,14 +55,17 @@ def test_run_folder_contents(full_run):
     assert all(leaf.shape[0] == 2 for leaf in _leaves(run.params))
 
 
-def test_a_seed_trains_the_same_beside_other_seeds(full_run, tmp_path):
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_seed_trains_the_same_beside_other_seeds(full_run, tmp_path, seed):
     if jax.default_backend() != "cpu":
         pytest.skip("train.seed_layout 'auto' maps the seeds on CPU only")
-    alone = train_run(CONFIG, tmp_path / "alone", seeds=1, progress=False)
-    first_of_two = [r for r in read_metrics(full_run / "metrics.csv") if r["seed"] == "0"]
-    assert read_metrics(alone / "metrics.csv") == first_of_two
+    alone = train_run(CONFIG, tmp_path / "alone", seeds=1, seed=seed, progress=False)
+    rows = read_metrics(alone / "metrics.csv")
+    assert rows and {r["seed"] for r in rows} == {str(seed)}
+    assert rows == [r for r in read_metrics(full_run / "metrics.csv") if r["seed"] == str(seed)]
     two, one = load_run(full_run, "last"), load_run(alone, "last")
-    _assert_same_params(jax.tree.map(lambda x: x[:1], two.params), one.params)
+    assert one.seeds == (seed,)
+    _assert_same_params(jax.tree.map(lambda x: x[seed : seed + 1], two.params), one.params)
 
 
 def _chunk_starts(monkeypatch) -> list[int]:

@@ -109,6 +109,13 @@ def test_same_seed_same_params_different_seeds_differ(trainer, vmapped_train):
     assert metrics.done.shape == (2, trainer.num_chunks, trainer.iterations_per_chunk, 1)
 
 
+def test_a_seed_has_one_key_whatever_the_run():
+    assert np.array_equal(seed_keys(3, 2), seed_keys(0, 5)[3:])
+    assert not np.array_equal(seed_keys(0, 1), seed_keys(1, 1))
+    # Seed 0 of any run keeps the key that runs from seed 0 have always had.
+    assert np.array_equal(seed_keys(0, 1)[0], jax.random.fold_in(jax.random.PRNGKey(0), 0))
+
+
 def test_vmapped_seeds_equal_separate_runs(trainer, init, chunk, vmapped_train):
     keys = seed_keys(3, 2)
     both, _ = vmapped_train(keys)

@@ -53,7 +53,8 @@ class TrainArgs:
     seeds: int = 1
     """Number of seeds trained together in one program (train.seed_layout says how)."""
     seed: int = 0
-    """First seed; seeds are seed, seed+1, ..."""
+    """First seed; the run trains seeds seed, seed+1, ..., and seed s is the same seed in any
+    run (`--seed 4` alone trains the seed 4 of `--seeds 6`)."""
     out: Path | None = None
     """Run folder (default runs/<preset>-<variant>)."""
     resume: Path | None = None

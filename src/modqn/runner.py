@@ -74,10 +74,14 @@ def finite_seeds(params) -> jax.Array:
     return jnp.all(jnp.stack(flags), axis=0)
 
 
-def check_run_args(seeds: int, resume: bool, force: bool) -> None:
+def check_run_args(seeds: int, seed: int, resume: bool, force: bool) -> None:
     """The checks of a training call that need no files."""
     if seeds <= 0:
         raise ConfigError(f"seeds: must be positive, got {seeds}")
+    if seed < 0 or seed + seeds > 2**32:
+        raise ConfigError(
+            f"seed: the seeds must lie in [0, 2**32), got {seed} to {seed + seeds - 1}"
+        )
     if resume and force:
         raise ConfigError("--resume and --force: choose one")
 
@@ -89,7 +93,7 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
     config matches in everything but the total number of steps.
     """
     out = Path(out)
-    check_run_args(seeds, resume, force)
+    check_run_args(seeds, seed, resume, force)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"out: {out} is a file, not a run folder")
     if out.exists() and any(out.iterdir()):
@@ -270,7 +274,7 @@ def train_run(
     its first one, loads them then).
     """
     out = Path(out)
-    check_run_args(seeds, resume, force)
+    check_run_args(seeds, seed, resume, force)
     tc = config.train
     if tc.learning_starts >= tc.total_steps and len(tc.frozen) < len(OBJECTIVE_SHORT):
         raise ConfigError(

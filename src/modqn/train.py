@@ -234,8 +234,10 @@ def over_seeds(
     return lambda states, t0: jax.lax.map(lambda state: run_chunk(state, t0), states)
 
 
-def seed_keys(seed: int, num_seeds: int) -> jax.Array:
-    """One independent key per seed, derived from the run's base seed ([S, 2] uint32)."""
-    return jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(
-        jnp.arange(num_seeds)
+def seed_keys(first_seed: int, num_seeds: int) -> jax.Array:
+    """The keys of seeds first_seed, first_seed + 1, ... ([S, 2] uint32): seed s's key is
+    fold_in(PRNGKey(0), s) whatever run it trains in, so that `--seed 4 --seeds 1` trains seed
+    4 of `--seed 3 --seeds 2` or of `--seeds 9` (bit for bit where the seeds are mapped)."""
+    return jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(0), s))(
+        jnp.arange(first_seed, first_seed + num_seeds, dtype=jnp.uint32)
     )
