@@ -80,3 +80,31 @@ def test_efficiency_is_achieved_gflops_over_the_matmul_rate():
     # 1.5 GFLOP in 15 ms is 100 GFLOP/s; two such processes at once, 200.
     assert train_bench.efficiency(1.5, [15.0], 200.0) == pytest.approx(0.5)
     assert train_bench.efficiency(1.5, [15.0, 30.0], 200.0) == pytest.approx(0.75)
+
+
+def test_efficiency_rounds_divide_each_update_by_its_own_rounds_matmul(clock, monkeypatch):
+    log = []
+    size = 1000  # a product of 2 GFLOP: 10 ms is 200 GFLOP/s
+    # Per round, the best of 3 calls. Matmul rates 200, 100, 100 GFLOP/s; the update (1.5
+    # GFLOP) at 100, 100, 50: per-round efficiencies 0.5, 1.0, 0.5, median 0.5, where the
+    # ratio of the medians (100 over 100) would say 1.0.
+    matmul_ms = [10.0, 20.0, 20.0]
+    update_ms = [15.0, 15.0, 30.0]
+
+    def calls_of(per_round, name):
+        durations = [1000.0, 1000.0]  # two warm-up calls
+        for cost in per_round:
+            durations += [cost + 1.0, cost, cost + 2.0]
+        return clock.call_taking(durations, log, name)
+
+    monkeypatch.setattr(train_bench, "matmul_call", lambda size: calls_of(matmul_ms, "matmul"))
+    scan = calls_of([4 * t for t in update_ms], "scan")  # 4 updates per call
+    measured = train_bench.efficiency_rounds(
+        {"alone": (calls_of(update_ms, "alone"), 1), "in_loop": (scan, 4)}, 1.5, 3, size
+    )
+    assert measured["matmul"]["gflops"] == pytest.approx(100.0)
+    for name in ("alone", "in_loop"):
+        assert measured[name]["ms"] == pytest.approx(15.0)
+        assert measured[name]["efficiency"] == pytest.approx(0.5)
+    assert log[:6] == ["alone", "alone", "scan", "scan", "matmul", "matmul"]
+    assert log[6:] == (["matmul"] * 3 + ["alone"] * 3 + ["scan"] * 3) * 3

@@ -53,11 +53,16 @@ def _batch(key: jax.Array, batch_size: int = BATCH_SIZE) -> Transition:
     )
 
 
-def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
-    """Measured float32 matrix-multiply rate of this backend, in GFLOP/s."""
+def matmul_call(size: int = 1024) -> Callable[[], object]:
+    """One jitted float32 size x size matrix product, as a call (2 size^3 FLOPs)."""
     a = jax.random.normal(jax.random.key(0), (size, size), jnp.float32)
     matmul = jax.jit(lambda x: x @ x)
-    return 2.0 * size**3 / (_time_ms(lambda: matmul(a), repeats) / 1e3) / 1e9
+    return lambda: matmul(a)
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
+    """Measured float32 matrix-multiply rate of this backend, in GFLOP/s."""
+    return 2.0 * size**3 / (_time_ms(matmul_call(size), repeats) / 1e3) / 1e9
 
 
 def update_call(config: Config) -> Callable[[], object]:
@@ -88,10 +93,6 @@ def update_in_loop_call(config: Config, updates: int = 4) -> Callable[[], object
 
     batches = jax.vmap(_batch)(jax.random.split(jax.random.key(1), updates))
     return lambda: run(state, batches)
-
-
-def _update_in_loop_ms(config: Config, repeats: int, updates: int = 4) -> float:
-    return _time_ms(update_in_loop_call(config, updates), repeats) / updates
 
 
 def _acting_ms(config: Config, repeats: int) -> float:
@@ -145,6 +146,34 @@ def _seeds_ms_per_seed(config: Config, counts: Sequence[int], rounds: int) -> di
         for n, call in calls.items():
             times[n].append(best_ms(call) / n)
     return {str(n): float(np.median(t)) for n, t in times.items()}
+
+
+def efficiency_rounds(
+    calls: dict[str, tuple[Callable[[], object], int]],
+    gflop_per_update: float,
+    rounds: int,
+    size: int = 1024,
+) -> dict[str, dict[str, float]]:
+    """The matmul rate and each of `calls` ({name: (call, updates per call)}) timed in
+    interleaved rounds (the minimum of 3 calls each per round): per name, the median ms per
+    update and the median over rounds of that round's efficiency (the update's GFLOP/s over
+    the same round's matmul rate), and the median matmul rate under "matmul". On a machine
+    whose speed drifts from minute to minute (the matmul rate read 100 to 148 GFLOP/s within
+    one such run) a rate taken at another moment than the update moves the ratio by a third."""
+    matmul = matmul_call(size)
+    for call, _ in (*calls.values(), (matmul, 1)):
+        jax.block_until_ready(call())
+        jax.block_until_ready(call())
+    rates, ms = [], {name: [] for name in calls}
+    for _ in range(rounds):
+        rates.append(2.0 * size**3 / (best_ms(matmul) / 1e3) / 1e9)
+        for name, (call, per_call) in calls.items():
+            ms[name].append(best_ms(call) / per_call)
+    result = {"matmul": {"gflops": float(np.median(rates))}}
+    for name, times in ms.items():
+        ratios = [efficiency(gflop_per_update, [t], r) for t, r in zip(times, rates, strict=True)]
+        result[name] = {"ms": float(np.median(times)), "efficiency": float(np.median(ratios))}
+    return result
 
 
 def loop_timer(
@@ -278,12 +307,14 @@ def run_train_bench(
     border: int = 0,
     seeds: tuple[int, ...] = (1, 2, 4),
     repeats: int = 20,
+    rounds: int = 8,
     json: bool = False,
 ) -> dict:
     """Measure update and acting costs; returns (and with `json=True` prints) a flat dict.
 
     `ms_per_update` and `efficiency` are for the default ("auto") layout and convolution on
-    this backend (`..._in_loop`: the same update inside a `lax.scan`, as training runs it);
+    this backend (`..._in_loop`: the same update inside a `lax.scan`, as training runs it),
+    timed in `rounds` rounds interleaved with the matmul (`efficiency_rounds`);
     `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost,
     `loop_env_steps_per_s` one seed's whole training loop in this process and
     `pinned_processes_...` the update and the loop in one process per core, all at once
@@ -293,7 +324,6 @@ def run_train_bench(
     default = make_network(base.network)
     flops = count_flops(base.network)
     gflop_per_update = count_update_flops(base.network, BATCH_SIZE, NUM_OBJECTIVES) / 1e9
-    peak = matmul_gflops(repeats=repeats)
 
     def with_network(**changes) -> Config:
         return base.replace(network=dataclasses.replace(base.network, **changes))
@@ -306,11 +336,18 @@ def run_train_bench(
             )
         layouts[f"shared/{conv}"] = _update_ms(with_network(trunk="shared", conv=conv), repeats)
     default_name = f"{default.layout}/{default.conv}"
-    ms_per_update = layouts[default_name]
-    ms_in_loop = _update_in_loop_ms(base, max(3, repeats // 4))
+    updates_in_loop = 4
+    measured = efficiency_rounds(
+        {
+            "alone": (update_call(base), 1),
+            "in_loop": (update_in_loop_call(base, updates_in_loop), updates_in_loop),
+        },
+        gflop_per_update,
+        rounds=rounds,
+    )
+    peak = measured["matmul"]["gflops"]
+    ms_per_update = measured["alone"]["ms"]
     per_seed = _seeds_ms_per_seed(base, seeds, rounds=4)
-    # The matmul rate drifts on a shared machine: measure it again and keep the better figure.
-    peak = max(peak, matmul_gflops(repeats=repeats))
     result = {
         "padding": padding,
         "border": border,
@@ -321,9 +358,10 @@ def run_train_bench(
         "mflop_forward_per_observation": flops / 1e6,
         "matmul_gflops": peak,
         "achieved_gflops": gflop_per_update / (ms_per_update / 1e3),
-        "efficiency": efficiency(gflop_per_update, [ms_per_update], peak),
-        "ms_per_update_in_loop": ms_in_loop,
-        "efficiency_in_loop": efficiency(gflop_per_update, [ms_in_loop], peak),
+        "efficiency": measured["alone"]["efficiency"],
+        "ms_per_update_in_loop": measured["in_loop"]["ms"],
+        "efficiency_in_loop": measured["in_loop"]["efficiency"],
+        "efficiency_rounds": rounds,
         "layouts_ms_per_update": layouts,
         "acting_ms": _acting_ms(base, repeats),
         "seeds_ms_per_seed": per_seed,
