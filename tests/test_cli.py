@@ -64,8 +64,24 @@ def test_train_smoke_then_refuse_to_overwrite(trained, capsys):
 def test_evaluate_and_render_a_trained_run(trained, tmp_path, capsys):
     capsys.readouterr()
     # The reproduction's evaluation shapes (the paper's ten sets, 2 episodes): one program.
-    assert main(["evaluate", str(trained), "--episodes", "2", "--random", "--json"]) == 0
+    figure = tmp_path / "figures" / "sets.png"
+    argv = [
+        "evaluate",
+        str(trained),
+        "--episodes",
+        "2",
+        "--random",
+        "--json",
+        "--plot",
+        str(figure),
+    ]
+    assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # A figure file of another kind is refused before any run is loaded.
+    assert main(["evaluate", str(tmp_path / "no-run"), "--plot", str(tmp_path / "sets.txt")]) == 2
+    assert "plot: " in (err := capsys.readouterr().err) and "is not a .png, .pdf, .svg" in err
+    assert not (tmp_path / "sets.txt").exists()
     assert result["episodes"] == 2 and result["runs"][0]["seeds"] == [0, 1]
     assert set(result["random_policy"]) == {"ca", "fc", "rg", "total"}
     assert np.shape(result["per_model"]["dv"]) == (2, len(PAPER_PRIORITY_SETS), 3)

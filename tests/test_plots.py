@@ -12,7 +12,9 @@ from modqn.plots import (
     VARIANT_COLOURS,
     decision_values_figure,
     plot_decision_values,
+    plot_priority_sets,
     plot_training_curves,
+    priority_sets_figure,
     read_metrics,
     smooth,
     training_curves_figure,
@@ -126,3 +128,66 @@ def test_a_given_title_replaces_the_default_one():
 def test_plot_decision_values_writes_a_png(tmp_path):
     out = plot_decision_values(_trace(), tmp_path / "d.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _per_model():
+    """[M=2, P=2, O=3] per-model means of two variants."""
+    dv = np.array([[[-1.0, 3.0, 1.0], [0.0, 2.0, 0.0]], [[-3.0, 5.0, 1.0], [0.0, 4.0, 2.0]]])
+    return {"MODQN-DV": dv, "MODQN": dv - 1.0}
+
+
+def test_priority_sets_figure_draws_each_variants_mean_spread_paper_and_random():
+    sets = np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]])
+    paper = {"MODQN-DV": np.array([[-5.0, 6.0, 7.0, 8.0], [1.0, 2.0, 3.0, 6.0]])}
+    fig = priority_sets_figure(_per_model(), sets, paper, random=(-9.0, 1.0, -2.0, -10.0))
+    axes = fig.axes
+    assert [ax.get_ylabel() for ax in axes] == ["ca", "fc", "rg", "total"]
+    # Means over the models; the total is each model's sum, then averaged: DV set 0 is
+    # (3 + 3) / 2 = 3, set 1 (2 + 6) / 2 = 4.
+    means = {
+        "MODQN-DV": [[-2.0, 4.0, 1.0, 3.0], [0.0, 3.0, 1.0, 4.0]],
+        "MODQN": [[-3.0, 3.0, 0.0, 0.0], [-1.0, 2.0, 0.0, 1.0]],
+    }
+    spread = [[1.0, 1.0, 0.0, 0.0], [0.0, 1.0, 1.0, 2.0]]  # the same for both variants
+    for j, ax in enumerate(axes):
+        bars = ax.patches
+        assert len(bars) == 4  # 2 variants x 2 sets, one variant after the other
+        heights = [b.get_height() for b in bars]
+        assert heights == [means["MODQN-DV"][0][j], means["MODQN-DV"][1][j]] + [
+            means["MODQN"][0][j],
+            means["MODQN"][1][j],
+        ]
+        assert [b.get_facecolor()[:3] for b in bars[:1] + bars[2:3]] == [
+            plt.matplotlib.colors.to_rgb(VARIANT_COLOURS[0]),
+            plt.matplotlib.colors.to_rgb(VARIANT_COLOURS[1]),
+        ]
+        # The error bars: one vertical segment per bar, mean -+ std.
+        segments = [
+            seg for c in ax.collections if hasattr(c, "get_segments") for seg in c.get_segments()
+        ]
+        lengths = sorted(round(float(s[1][1] - s[0][1]), 6) for s in segments)
+        assert lengths == sorted(2 * x for x in [spread[0][j], spread[1][j]] * 2)
+        # The paper's markers sit on the MODQN-DV bars' centres; MODQN has none given.
+        (markers,) = [c for c in ax.collections if not hasattr(c, "get_segments")]
+        centres = [b.get_x() + b.get_width() / 2 for b in bars[:2]]
+        np.testing.assert_allclose(
+            markers.get_offsets(), np.stack([centres, paper["MODQN-DV"][:, j]], 1)
+        )
+        (random_line,) = [line for line in ax.get_lines() if line.get_linestyle() == "--"]
+        assert random_line.get_ydata()[0] == (-9.0, 1.0, -2.0, -10.0)[j]
+    labels = [t.get_text() for t in axes[0].get_legend().get_texts()]
+    assert "MODQN-DV (2 models)" in labels and "MODQN (2 models)" in labels
+    assert "the paper's figure" in labels and "uniformly random policy" in labels
+    assert [t.get_text() for t in axes[-1].get_xticklabels()] == ["1, 1, 1", "0, 1, 0"]
+    plt.close(fig)
+
+
+def test_priority_sets_figure_without_paper_or_random_draws_bars_only(tmp_path):
+    sets = np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]])
+    out = plot_priority_sets({"MODQN": _per_model()["MODQN"]}, sets, tmp_path / "p.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    fig = priority_sets_figure({"MODQN": _per_model()["MODQN"]}, sets)
+    for ax in fig.axes:
+        assert len(ax.patches) == 2
+        assert not [line for line in ax.get_lines() if line.get_linestyle() == "--"]
+    plt.close(fig)

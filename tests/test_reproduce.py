@@ -28,6 +28,7 @@ def test_reproduce_writes_everything(reproduced):
         "tables.csv",
         "comparison.md",
         "training_curves.png",
+        "priority_sets.png",
         "decision_values.png",
         "episode.gif",
         "results.json",

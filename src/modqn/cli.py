@@ -83,6 +83,9 @@ class EvaluateArgs:
     """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's module (1 seed: for all)."""
     random: bool = False
     """Also play a uniformly random policy on the same layouts, and count the models beating it."""
+    plot: Path | None = None
+    """Also draw each objective's return under each priority set into this image (.png, .pdf
+    or .svg), per variant, with the random policy's line given --random."""
     json: bool = False
     """Print one JSON object instead of tables."""
 
@@ -209,6 +212,7 @@ def _evaluate(argv: list[str]) -> None:
         which=args.which,
         swaps=parse_swaps(args.swap),
         random=args.random,
+        plot=args.plot,
     )
     if args.json:
         print(json.dumps(result, indent=2))

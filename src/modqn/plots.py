@@ -1,4 +1,5 @@
-"""Figures: training curves (sum of rewards per episode) and decision values in an episode."""
+"""Figures: training curves (sum of rewards per episode), decision values in an episode, and
+each objective's return under the priority sets (ours beside the paper's)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from modqn.env.constants import OBJECTIVE_NAMES  # noqa: E402
+from modqn.env.constants import OBJECTIVE_NAMES, OBJECTIVE_SHORT  # noqa: E402
 
 VARIANT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
 OBJECTIVE_COLOURS = ("red", "green", "blue")  # ca, fc, rg, as the video's bars
@@ -109,6 +110,73 @@ def decision_values_figure(trace, title: str | None = None):
     axes[-1].set_xlabel("step")
     p = ", ".join(f"{x:g}" for x in np.asarray(trace.priorities))
     fig.suptitle(title or f"Scaled decision values along one evaluation episode (p = {p})")
+    return fig
+
+
+def plot_priority_sets(
+    per_model: dict[str, np.ndarray],
+    priority_sets: np.ndarray,
+    out: Path,
+    paper: dict[str, np.ndarray] | None = None,
+    random=None,
+) -> Path:
+    """`priority_sets_figure`, written to `out`."""
+    return _save(priority_sets_figure(per_model, priority_sets, paper, random), out)
+
+
+def priority_sets_figure(
+    per_model: dict[str, np.ndarray],
+    priority_sets: np.ndarray,
+    paper: dict[str, np.ndarray] | None = None,
+    random=None,
+):
+    """One panel per objective and one for the total: each variant's mean per-episode return
+    under each priority set as a bar (per_model: label -> [M, P, O] per-model means; the bar is
+    the mean over models, its error bar their standard deviation), the paper's figure for the
+    same label as a black marker (paper: label -> [P, 4] with the total), and a uniformly
+    random policy's return as a dashed line (random: (ca, fc, rg[, total]))."""
+    names = [*OBJECTIVE_SHORT, "total"]
+    sets = np.asarray(priority_sets)
+    fig, axes = plt.subplots(len(names), 1, figsize=(12, 10), sharex=True)
+    x = np.arange(len(sets))
+    width = 0.8 / max(1, len(per_model))
+    for k, (label, models) in enumerate(per_model.items()):
+        models = np.asarray(models)
+        values = np.concatenate([models, models.sum(axis=-1, keepdims=True)], axis=-1)
+        offset = (k - (len(per_model) - 1) / 2) * width
+        colour = VARIANT_COLOURS[k % len(VARIANT_COLOURS)]
+        for j, ax in enumerate(axes):
+            ax.bar(
+                x + offset,
+                values[:, :, j].mean(axis=0),
+                width,
+                yerr=values[:, :, j].std(axis=0),
+                color=colour,
+                alpha=0.8,
+                capsize=2,
+                ecolor="0.35",
+                label=f"{label} ({len(models)} models)",
+            )
+            if paper is not None and label in paper:
+                ax.scatter(
+                    x + offset,
+                    np.asarray(paper[label])[:, j],
+                    marker="D",
+                    s=22,
+                    facecolor="white",
+                    edgecolor="black",
+                    zorder=3,
+                    label="the paper's figure" if k == 0 else None,
+                )
+    for j, (ax, name) in enumerate(zip(axes, names, strict=True)):
+        if random is not None and j < len(random):
+            ax.axhline(random[j], color="grey", ls="--", lw=1, label="uniformly random policy")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    axes[-1].set_xticks(x, [", ".join(f"{v:g}" for v in p) for p in sets], rotation=30)
+    axes[-1].set_xlabel("priorities (ca, fc, rg)")
+    fig.suptitle("Mean per-episode return of each objective under each priority set")
     return fig
 
 

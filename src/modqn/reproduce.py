@@ -195,7 +195,7 @@ def reproduce(
     unless it is 'always')."""
     from modqn.checkpoint import load_run, make_folder
     from modqn.morl_metrics import morl_summary
-    from modqn.plots import plot_decision_values, plot_training_curves
+    from modqn.plots import plot_decision_values, plot_priority_sets, plot_training_curves
     from modqn.results import evaluate_loaded, random_policy_returns, summarise
     from modqn.video import run_trace, trace_frames, truncate_trace, write_video
 
@@ -230,6 +230,13 @@ def reproduce(
     plot_training_curves(
         {VARIANTS[v]: [p / "metrics.csv"] for v, p in paths.items()}, out / "training_curves.png"
     )
+    plot_priority_sets(
+        {VARIANTS[v]: m for v, m in per_model.items()},
+        sets,
+        out / "priority_sets.png",
+        paper={VARIANTS[v]: paper[v].sums for v in VARIANTS},
+        random=random,
+    )
     trace = run_trace(runs["dv"], (1.0, 1.0, 1.0), seed_index=0, episode=0)
     plot_decision_values(trace, out / "decision_values.png")
     short = truncate_trace(trace, GIF_STEPS)
@@ -262,7 +269,8 @@ def reproduce(
     print_reproduction(summary)
     print(
         f"written to {out}: tables.md, comparison.md, tables.csv, table_dv.tex, table_nodv.tex, "
-        "results.json, training_curves.png, decision_values.png, episode.gif; runs in "
+        "results.json, training_curves.png, priority_sets.png, decision_values.png, "
+        "episode.gif; runs in "
         f"{', '.join(str(p) for p in paths.values())}"
     )
     return out

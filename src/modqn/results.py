@@ -14,6 +14,9 @@ from modqn.evaluation import EvalResult, evaluate
 VARIANTS = {"dv": "MODQN-DV", "nodv": "MODQN"}
 """The variants' names: dv, decision values on; nodv, every d_i = 1."""
 
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+"""The image formats `evaluate_runs` draws its figure in."""
+
 
 def resolve_priority_sets(priorities=None, priority_sets="paper") -> np.ndarray:
     """One vector (`priorities`) or a named collection ('paper': the paper's ten sets)."""
@@ -157,13 +160,15 @@ def evaluate_runs(
     which: str = "best",
     swaps: dict[str, Path | str] | None = None,
     random: bool = False,
+    plot: Path | str | None = None,
 ) -> dict:
     """Evaluate run folders; prints tables per variant (unless `json`) and returns them all.
 
     `swaps` maps an objective (ca, fc, rg) to another run folder whose module for that
     objective replaces every evaluated run's own (modules are independent networks). With
     `random`, a uniformly random policy plays the same layouts too, and each variant's models
-    are counted against it.
+    are counted against it. With `plot`, an image file, each variant's returns under each
+    priority set are drawn there (`modqn.plots.priority_sets_figure`).
 
     The dict: {"episodes", "eval_seed", "max_steps", "runs": [{path, variant, seeds}],
     "variants": {variant: [rows]}, "per_model": {variant: [M, P, O] mean returns}} with rows as
@@ -174,6 +179,8 @@ def evaluate_runs(
 
     if episodes is not None and episodes <= 0:
         raise ConfigError(f"episodes: must be positive, got {episodes}")
+    if plot is not None and Path(plot).suffix.lower() not in PLOT_SUFFIXES:
+        raise ConfigError(f"plot: {plot} is not a {', '.join(PLOT_SUFFIXES)} file name")
     sets = resolve_priority_sets(priorities, priority_sets)
     if not run_dirs:
         raise ConfigError("runs: give at least one run folder")
@@ -198,6 +205,15 @@ def evaluate_runs(
     if random:
         means = random_policy_returns(runs[0].config, out["episodes"])
         out["random_policy"] = dict(zip((*OBJECTIVE_SHORT, "total"), means.tolist(), strict=True))
+    if plot is not None:
+        from modqn.plots import plot_priority_sets
+
+        plot_priority_sets(
+            {VARIANTS[v]: m for v, m in per_model.items()},
+            sets,
+            Path(plot),
+            random=means if random else None,
+        )
     if not json:
         for variant, rows in out["variants"].items():
             models = len(variants[variant])
