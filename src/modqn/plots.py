@@ -133,7 +133,7 @@ def priority_sets_figure(
     """One panel per objective and one for the total: each variant's mean per-episode return
     under each priority set as a bar (per_model: label -> [M, P, O] per-model means; the bar is
     the mean over models, its error bar their standard deviation), the paper's figure for the
-    same label as a black marker (paper: label -> [P, 4] with the total), and a uniformly
+    same label as a diamond on the bar (paper: label -> [P, 4] with the total), and a uniformly
     random policy's return as a dashed line (random: (ca, fc, rg[, total]))."""
     names = [*OBJECTIVE_SHORT, "total"]
     sets = np.asarray(priority_sets)
