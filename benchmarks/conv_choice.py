@@ -27,6 +27,8 @@ from modqn.bench.train_bench import (
     BATCH_SIZE,
     best_ms,
     loop_timer,
+    matmul_call,
+    matmul_rate,
     seeds_update_call,
     update_call,
     update_in_loop_call,
@@ -42,9 +44,7 @@ def _network(padding: str, border: int, conv: str) -> Config:
 
 
 def updates(rounds: int) -> dict:
-    a = jax.random.normal(jax.random.key(0), (1024, 1024))
-    matmul = jax.jit(lambda x: x @ x)
-    cases = {"matmul": (lambda: matmul(a), 1, None)}  # (call, updates per call, config)
+    cases = {"matmul": (matmul_call(), 1, None)}  # (call, updates per call, config)
     for conv in CONVS:
         config = _network("VALID", 1, conv)
         cases[f"border 1, {conv}, alone"] = (update_call(config), 1, config)
@@ -59,7 +59,7 @@ def updates(rounds: int) -> dict:
     for _ in range(rounds):
         for name, (call, per_call, _) in cases.items():
             times[name].append(best_ms(call) / per_call)
-    rate = float(np.median(2 * 1024**3 / (np.array(times.pop("matmul")) / 1e3) / 1e9))
+    rate = float(np.median(matmul_rate(times.pop("matmul"))))
     result = {"jax": jax.__version__, "matmul_gflops": round(rate, 1)}
     for name, ms in times.items():
         gflop = count_update_flops(cases[name][2].network, BATCH_SIZE, 3) / 1e9

@@ -3,9 +3,10 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from modqn.bench.env_bench import bench_batched, bench_gymnasium_vector, make_batched_rollout
-from modqn.bench.train_bench import matmul_gflops
+from modqn.bench.train_bench import best_ms, matmul_call, matmul_rate
 from modqn.env import Cleaner
 from modqn.env.constants import NUM_ACTIONS
 
@@ -46,8 +47,9 @@ def test_bench_batched_figures_are_consistent_and_stop_early():
 
 
 def test_matmul_rate_is_a_positive_finite_figure():
-    rate = matmul_gflops(size=64, repeats=3)
+    rate = matmul_rate(best_ms(matmul_call(size=64)), size=64)
     assert np.isfinite(rate) and rate > 0
+    assert matmul_rate(10.0, size=1000) == pytest.approx(200.0)  # 2 GFLOP in 10 ms
 
 
 def test_bench_gymnasium_vector_counts_every_copy_of_every_call():

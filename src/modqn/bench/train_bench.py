@@ -60,9 +60,9 @@ def matmul_call(size: int = 1024) -> Callable[[], object]:
     return lambda: matmul(a)
 
 
-def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
-    """Measured float32 matrix-multiply rate of this backend, in GFLOP/s."""
-    return 2.0 * size**3 / (_time_ms(matmul_call(size), repeats) / 1e3) / 1e9
+def matmul_rate(ms, size: int = 1024):
+    """GFLOP/s of `matmul_call(size)` taking `ms` milliseconds (a number or an array)."""
+    return 2.0 * size**3 / (np.asarray(ms) / 1e3) / 1e9
 
 
 def update_call(config: Config) -> Callable[[], object]:
@@ -166,7 +166,7 @@ def efficiency_rounds(
         jax.block_until_ready(call())
     rates, ms = [], {name: [] for name in calls}
     for _ in range(rounds):
-        rates.append(2.0 * size**3 / (best_ms(matmul) / 1e3) / 1e9)
+        rates.append(float(matmul_rate(best_ms(matmul), size)))
         for name, (call, per_call) in calls.items():
             ms[name].append(best_ms(call) / per_call)
     result = {"matmul": {"gflops": float(np.median(rates))}}
