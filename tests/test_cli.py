@@ -122,7 +122,9 @@ def test_ctrl_c_says_how_to_continue_and_warnings_are_one_line(trained, monkeypa
     monkeypatch.setattr(runner, "train_run", interrupted)
     assert main(["train", "--resume", str(trained), "--no-progress"]) == 130
     err = capsys.readouterr().err
-    hint = f"its last complete checkpoint is kept: continue with modqn train --resume {trained}"
+    done = json.loads((trained / "run.json").read_text())["steps_done"]
+    assert done > 0
+    hint = f"its checkpoint of step {done} is kept: continue with modqn train --resume {trained}"
     assert f"modqn train: interrupted; {hint}" in err and "Traceback" not in err
     assert "modqn: warning: checkpoint x is damaged\n" in err and "warnings.warn" not in err
 

@@ -6,11 +6,15 @@ import json
 import pytest
 
 from modqn.config import (
+    INT32_MAX,
     PAPER_PRIORITY_SETS,
     Config,
     ConfigError,
+    EnvConfig,
+    EvalConfig,
     NetworkConfig,
     TrainConfig,
+    check_count,
     check_priorities,
 )
 
@@ -40,6 +44,13 @@ from modqn.config import (
         ({"init_modules": ("fc=",)}, "train.init_modules"),
         ({"init_modules": ("xx=runs/a",)}, "train.init_modules"),
         ({"init_modules": ("fc=runs/a", "fc=runs/b")}, "train.init_modules"),
+        ({"adam_eps": 0.0}, "train.adam_eps"),
+        ({"adam_eps": -1.0}, "train.adam_eps"),
+        ({"reward_coupling": float("nan")}, "train.reward_coupling"),
+        ({"max_grad_norm": float("inf")}, "train.max_grad_norm"),
+        ({"mu_scale": float("inf")}, "train.mu_scale"),
+        ({"target_update_period": 2**31}, "train.target_update_period"),
+        ({"epsilon_decay_steps": 3_000_000_000}, "train.epsilon_decay_steps"),
     ],
 )
 def test_bad_train_values_name_the_field(overrides, field):
@@ -61,6 +72,26 @@ def test_bad_network_values_name_the_field(overrides, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         NetworkConfig(**overrides)
     assert NetworkConfig(layout="fused", conv="mixed").layout == "fused"
+
+
+def test_counts_beyond_int32_and_negative_eval_seeds_are_named():
+    # Step counts reach the compiled program as int32: a larger one would not fit.
+    assert TrainConfig(target_update_period=INT32_MAX).target_update_period == INT32_MAX
+    with pytest.raises(ConfigError, match=r"env\.max_steps: must be at most 2147483647"):
+        EnvConfig(max_steps=3_000_000_000)
+    with pytest.raises(ConfigError, match=r"eval\.max_steps: must be at most"):
+        EvalConfig(max_steps=2**31)
+    with pytest.raises(ConfigError, match=r"eval\.seed: must be non-negative, got -1"):
+        EvalConfig(seed=-1)
+    with pytest.raises(ConfigError, match=r"network\.hidden: must be at most"):
+        NetworkConfig(hidden=2**40)
+    assert check_count(0, "episode", 0) == 0 and check_count(INT32_MAX, "episodes") == INT32_MAX
+    with pytest.raises(ConfigError, match="episodes: must be positive, got 0"):
+        check_count(0, "episodes")
+    with pytest.raises(ConfigError, match="episode: must be non-negative, got -1"):
+        check_count(-1, "episode", 0)
+    with pytest.raises(ConfigError, match="episode: must be at most 2147483647"):
+        check_count(99_999_999_999, "episode", 0)
 
 
 def test_presets_are_valid_and_differ():

@@ -57,6 +57,10 @@ def test_layouts_are_shared_by_runs_and_priority_sets(models):
         expected = jax.random.split(jax.random.fold_in(base, i))
         assert jnp.array_equal(jax.random.key_data(reset_keys[i]), jax.random.key_data(expected[0]))
         assert jnp.array_equal(jax.random.key_data(step_roots[i]), jax.random.key_data(expected[1]))
+        # Episode i alone (as a trace or video draws it) has the same keys.
+        alone = episode_keys(SEED, 1, first=i)
+        assert jnp.array_equal(jax.random.key_data(alone[0][0]), jax.random.key_data(expected[0]))
+        assert jnp.array_equal(jax.random.key_data(alone[1][0]), jax.random.key_data(expected[1]))
     env = Cleaner()
     _, first_state = jax.jit(env.reset)(reset_keys[1], env.default_params)
     single = lambda p, prio: trace_episode(

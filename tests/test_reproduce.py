@@ -134,6 +134,13 @@ def test_evaluate_runs_bad_inputs(reproduced, tmp_path):
         evaluate_runs([tmp_path / "foreign"])
     with pytest.raises(ConfigError, match="unknown 'tables'"):
         evaluate_runs(run, priority_sets="tables")
+    # A plot that could not be written is named before the evaluation, not after it.
+    (tmp_path / "sets.png").mkdir()
+    with pytest.raises(ConfigError, match=r"plot: .*sets\.png is a folder, not a file name"):
+        evaluate_runs(run, plot=tmp_path / "sets.png")
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ConfigError, match=r"plot: cannot create the folder .*afile"):
+        evaluate_runs(run, plot=tmp_path / "afile" / "sets.png")
 
 
 def test_module_swap_takes_the_other_runs_module(reproduced):
@@ -170,9 +177,18 @@ def test_reproduce_refuses_bad_settings_before_any_work(tmp_path):
     with pytest.raises(ConfigError, match="episodes: must be positive, got 0"):
         reproduce("smoke", seeds=2, out=tmp_path / "r", episodes=0, progress=False)
     assert not (tmp_path / "r").exists()
+    with pytest.raises(ConfigError, match="seeds: must be positive, got 0"):
+        reproduce("smoke", seeds=0, out=tmp_path / "r", progress=False)
+    assert not (tmp_path / "r").exists()
     (tmp_path / "file").write_text("x")
     with pytest.raises(ConfigError, match="is a file, not a folder"):
         reproduce("smoke", seeds=2, out=tmp_path / "file", progress=False)
+    # A folder with other files in it (a training run, a home folder) is not written into.
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("keep")
+    with pytest.raises(ConfigError, match=r"other is not empty and holds no reproduction"):
+        reproduce("smoke", seeds=2, out=tmp_path / "other", progress=False)
+    assert [p.name for p in (tmp_path / "other").iterdir()] == ["notes.txt"]
 
 
 def test_random_lines_name_each_objective_that_is_not_better_and_count_seeds():

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from modqn.checkpoint import RUN_FORMAT, RunError, load_run
+from modqn.checkpoint import RUN_FORMAT, RunError, RunWarning, load_run
 from modqn.config import Config, ConfigError, EvalConfig, NetworkConfig
 from modqn.runner import read_metrics, select_best, train_run
 from modqn.train import make_train
@@ -458,3 +458,85 @@ def test_a_frozen_module_without_decision_values_in_a_dv_agent_is_said(full_run,
         warnings.simplefilter("always")
         initial_modules(adding, 2)
     assert not caught
+
+
+def _part_run(tmp_path: Path) -> Path:
+    """A 200-step run of the full run's settings, as a resume would find it."""
+    part = tmp_path / "part"
+    train_run(_with_steps(200), part, seeds=2, progress=False)
+    return part
+
+
+def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, tmp_path):
+    part = _part_run(tmp_path)
+    text = (part / "metrics.csv").read_text()
+    (part / "metrics.csv").write_text(text + "0,99,1")  # stopped while writing its step
+    with pytest.warns(RunWarning, match=r"metrics\.csv: its last line \(\d+\) is cut short"):
+        train_run(CONFIG, part, seeds=2, resume=True, progress=False)
+    assert read_metrics(part / "metrics.csv") == read_metrics(full_run / "metrics.csv")
+
+
+def test_a_malformed_metrics_line_before_the_last_is_named(tmp_path):
+    part = _part_run(tmp_path)
+    lines = (part / "metrics.csv").read_text().splitlines()
+    lines[2] = "0,2,oops"
+    (part / "metrics.csv").write_text("\n".join(lines) + "\n")
+    before = {p.name: p.stat().st_mtime_ns for p in part.iterdir()}
+    with pytest.raises(RunError, match=r"metrics\.csv: line 3 is malformed"):
+        train_run(CONFIG, part, seeds=2, resume=True, progress=False)
+    after = {p.name: p.stat().st_mtime_ns for p in part.iterdir()}
+    assert after == before  # nothing written
+
+
+def test_a_missing_metrics_file_is_said_on_resume(tmp_path):
+    part = _part_run(tmp_path)
+    (part / "metrics.csv").unlink()
+    with pytest.warns(RunWarning, match=r"metrics\.csv is missing: .* from step 200 on"):
+        train_run(CONFIG, part, seeds=2, resume=True, progress=False)
+    steps = {int(r["env_step"]) for r in read_metrics(part / "metrics.csv")}
+    assert steps and min(steps) > 200
+
+
+def test_a_run_being_trained_is_refused_and_kept(full_run, tmp_path):
+    from modqn.lock import hold_run
+
+    copy = tmp_path / "held"
+    shutil.copytree(full_run, copy)
+    before = (copy / "metrics.csv").read_text()
+    # flock locks belong to an open file: a second open, here in the same process, conflicts
+    # as another process's would.
+    with hold_run(copy):
+        for kwargs in ({"resume": True}, {"force": True}):
+            with pytest.raises(RunError, match=r"another process is training this run"):
+                train_run(_with_steps(500), copy, seeds=2, progress=False, **kwargs)
+    assert (copy / "metrics.csv").read_text() == before
+    assert (copy / "run.json").exists()
+    # Released, it resumes; the lock file alone does not make a folder a run.
+    train_run(_with_steps(500), copy, seeds=2, resume=True, progress=False)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / ".lock").touch()
+    train_run(CONFIG, empty, seeds=1, progress=False)
+
+
+def test_an_interrupted_training_says_so_in_its_run_file(tmp_path, monkeypatch):
+    import modqn.runner as runner
+
+    compiled = runner.compiled_trainer
+
+    def stopped(config):  # Ctrl-C during the third chunk
+        init, run_chunk = compiled(config)
+
+        def chunk(state, t0):
+            if int(t0) == 2 * CONFIG.train.chunk_steps:
+                raise KeyboardInterrupt
+            return run_chunk(state, t0)
+
+        return init, chunk
+
+    monkeypatch.setattr(runner, "compiled_trainer", stopped)
+    run = tmp_path / "stopped"
+    with pytest.raises(KeyboardInterrupt):
+        train_run(CONFIG, run, seeds=2, progress=False)
+    info = json.loads((run / "run.json").read_text())
+    assert info["status"] == "interrupted" and info["steps_done"] == 200

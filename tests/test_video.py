@@ -62,6 +62,6 @@ def test_mp4_and_bad_suffix(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(ConfigError, match="out: cannot create the folder"):
         render_episode(fake_run(), (1, 1, 1), tmp_path / "file" / "ep.gif")
-    with pytest.raises(ConfigError, match="is a folder, not a video file"):
+    with pytest.raises(ConfigError, match="is a folder, not a file name"):
         (tmp_path / "dir.gif").mkdir()
         render_episode(fake_run(), (1, 1, 1), tmp_path / "dir.gif")

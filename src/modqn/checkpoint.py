@@ -88,6 +88,16 @@ def make_folder(path: Path, what: str) -> Path:
     return path
 
 
+def make_file_folder(path: Path, what: str) -> Path:
+    """Check that file `path` can be written before the work that makes it: not a folder, and
+    its folder created (`make_folder`). A ConfigError names `what` and the path."""
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{what}: {path} is a folder, not a file name")
+    make_folder(path.parent, what)
+    return path
+
+
 def read_run_info(path: Path, check_seeds: bool = True) -> dict:
     """run.json of a run folder, or a RunError saying why the folder is not a run (or, with
     `check_seeds`, why its seeds cannot be read)."""

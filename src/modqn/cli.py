@@ -192,9 +192,11 @@ def _train(argv: list[str]) -> None:
             progress=args.progress,
         )
     except KeyboardInterrupt:
-        raise Interrupted(
-            f"its last complete checkpoint is kept: continue with modqn train --resume {out}"
-        ) from None
+        from modqn.parallel import steps_done
+
+        done = steps_done(Path(out))
+        kept = f"its checkpoint of step {done} is kept" if done else "no checkpoint was complete"
+        raise Interrupted(f"{kept}: continue with modqn train --resume {out}") from None
     print(f"run written to {path}")
 
 

@@ -34,6 +34,40 @@ def _require(ok: bool, field_name: str, message: str) -> None:
         raise ConfigError(f"{field_name}: {message}")
 
 
+# Step counts, periods and sizes reach jitted code as int32; a seed becomes a 32-bit key.
+INT32_MAX = 2**31 - 1
+
+
+def _require_int32(section: object, prefix: str) -> None:
+    """Every integer field of a config section fits the int32 it becomes in jitted code."""
+    for f in dataclasses.fields(section):
+        value = getattr(section, f.name)
+        if isinstance(value, int) and not isinstance(value, bool):
+            _require(
+                abs(value) <= INT32_MAX,
+                f"{prefix}.{f.name}",
+                f"must be at most {INT32_MAX} (an int32 in the compiled program), got {value}",
+            )
+
+
+def check_count(value: int, field_name: str, minimum: int = 1) -> int:
+    """An integer count or index given by the user: at least `minimum` (1 or 0) and an int32."""
+    lowest = "positive" if minimum == 1 else "non-negative" if minimum == 0 else f">= {minimum}"
+    _require(value >= minimum, field_name, f"must be {lowest}, got {value}")
+    _require(
+        value <= INT32_MAX,
+        field_name,
+        f"must be at most {INT32_MAX} (an int32 in the compiled program), got {value}",
+    )
+    return value
+
+
+def _require_finite(section: object, prefix: str, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(section, name)
+        _require(math.isfinite(value), f"{prefix}.{name}", f"must be finite, got {value}")
+
+
 def check_priorities(priorities, field_name: str = "priorities") -> tuple[float, ...]:
     """Validate one priority vector: one finite, non-negative weight per objective."""
     try:
@@ -93,6 +127,7 @@ class EnvConfig:
     """Most chargers per layout (the reference's 2; the paper's text says 3)."""
 
     def __post_init__(self) -> None:
+        _require_int32(self, "env")
         _require(self.max_steps > 0, "env.max_steps", f"must be positive, got {self.max_steps}")
         _require(
             1 <= self.min_chargers <= self.max_chargers <= 3,
@@ -137,6 +172,7 @@ class NetworkConfig:
         return (self.padding, self.border)
 
     def __post_init__(self) -> None:
+        _require_int32(self, "network")
         _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
         _require(self.hidden > 0, "network.hidden", f"must be positive, got {self.hidden}")
         _require(
@@ -238,6 +274,9 @@ class TrainConfig:
         return bool(learns_decision_values(self.decision_values, self.decision_value_losses))
 
     def __post_init__(self) -> None:
+        _require_int32(self, "train")
+        finite = ("adam_eps", "discount", "epsilon_start", "epsilon_end", "max_grad_norm")
+        _require_finite(self, "train", finite + ("reward_coupling", "mu_scale"))
         for name in ("total_steps", "num_envs", "replay_size", "batch_size", "chunk_steps"):
             value = getattr(self, name)
             _require(value > 0, f"train.{name}", f"must be positive, got {value}")
@@ -260,6 +299,7 @@ class TrainConfig:
         _require(
             0.0 <= self.discount <= 1.0, "train.discount", f"must be in [0, 1], got {self.discount}"
         )
+        _require(self.adam_eps > 0, "train.adam_eps", f"must be positive, got {self.adam_eps}")
         _require(self.learning_starts >= 0, "train.learning_starts", "must be non-negative")
         _require(self.epsilon_decay_steps > 0, "train.epsilon_decay_steps", "must be positive")
         _require(self.max_grad_norm >= 0, "train.max_grad_norm", "must be non-negative")
@@ -324,6 +364,8 @@ class EvalConfig:
     """Step limit of an evaluation episode."""
 
     def __post_init__(self) -> None:
+        _require_int32(self, "eval")
+        _require(self.seed >= 0, "eval.seed", f"must be non-negative, got {self.seed}")
         _require(self.episodes > 0, "eval.episodes", f"must be positive, got {self.episodes}")
         _require(self.max_steps > 0, "eval.max_steps", f"must be positive, got {self.max_steps}")
 

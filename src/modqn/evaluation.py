@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from modqn.config import ConfigError, NetworkConfig, check_priorities
+from modqn.config import ConfigError, NetworkConfig, check_count, check_priorities
 from modqn.env import Cleaner
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES
 from modqn.networks import make_network
@@ -67,11 +67,12 @@ def cleaner() -> Cleaner:
     return Cleaner()
 
 
-def episode_keys(eval_seed: int, episodes: int) -> tuple[jax.Array, jax.Array]:
-    """Reset keys [E] and step-key roots [E] of the shared layouts: both from fold_in(key, i)."""
+def episode_keys(eval_seed: int, episodes: int, first: int = 0) -> tuple[jax.Array, jax.Array]:
+    """Reset keys [E] and step-key roots [E] of the shared layouts `first` to `first + E - 1`:
+    both from fold_in(key, i)."""
     eval_key = jax.random.key(eval_seed)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(eval_key, i)))(
-        jnp.arange(episodes)
+        jnp.arange(first, first + episodes, dtype=jnp.int32)
     )
     return keys[:, 0], keys[:, 1]
 
@@ -231,8 +232,8 @@ def evaluate(
             f"use_decision_values: one flag per run, got {len(use_decision_values)} "
             f"for {len(params_by_run)} runs"
         )
-    if episodes <= 0 or max_steps <= 0:
-        raise ConfigError(f"episodes and max_steps must be positive, got {episodes}, {max_steps}")
+    check_count(episodes, "episodes")
+    check_count(max_steps, "max_steps")
     env = cleaner()
     env_params = env.default_params if env_params is None else env_params
     net = make_network(network_config)
@@ -327,15 +328,15 @@ def trace_episode(
     p = np.array(check_priorities(priorities))
     env = cleaner()
     env_params = env.default_params if env_params is None else env_params
-    reset_keys, step_roots = episode_keys(eval_seed, episode + 1)
+    reset_keys, step_roots = episode_keys(eval_seed, 1, first=check_count(episode, "episode", 0))
     states, obs, actions, d, rewards, done = _trace_jit(
         make_network(network_config),
         env,
         env_params,
         committed(params),
         jnp.asarray(p, jnp.float32),
-        reset_keys[episode],
-        step_roots[episode],
+        reset_keys[0],
+        step_roots[0],
         jnp.asarray(bool(use_decision_values)),
         jnp.float32(mu_scale),
         max_steps,

@@ -66,7 +66,10 @@ def scaling_loss(scaled_d_tm1: jax.Array) -> jax.Array:
     """L^d, section "Learning", as the reference computes it over a batch of d = sigma(...):
 
     (0.5 - mean_batch d)^2 + (1 - (max_batch d - min_batch d))^2. scaled_d_tm1 [B] -> scalar.
-    """
+
+    The paper's equation reads (0.5 - sigma(D))^2 + (1 - max_s D - min_s D)^2; the reference
+    takes both terms on the scaled d, the second as its spread max - min: it pulls d's batch
+    mean to 0.5 and its range towards [0, 1]."""
     chex.assert_rank(scaled_d_tm1, 1)
     spread = jnp.max(scaled_d_tm1) - jnp.min(scaled_d_tm1)
     return (0.5 - jnp.mean(scaled_d_tm1)) ** 2 + (1.0 - spread) ** 2

@@ -207,7 +207,8 @@ def _launch(job: Job, cores: frozenset[int], log: Path) -> subprocess.Popen:
         )
 
 
-def _steps_done(out: Path) -> int:
+def steps_done(out: Path) -> int:
+    """The step of a run folder's last complete checkpoint (its run.json); 0 before one."""
     try:
         return int(json.loads((out / "run.json").read_text())["steps_done"])
     except (OSError, ValueError, KeyError, TypeError):  # not written yet
@@ -266,7 +267,7 @@ def train_in_processes(
         if job.config.train.init_modules and not job.resume:
             initial_modules(job.config, job.seeds)
         prepare_run_dir(job.out, job.config, job.seeds, job.seed, job.resume, force=False)
-    done = {job.name: _steps_done(job.out) if job.resume else 0 for job in jobs}
+    done = {job.name: steps_done(job.out) if job.resume else 0 for job in jobs}
     bar = TrainProgress(
         progress, {job.name: (job.config.train.total_steps, done[job.name]) for job in jobs}
     )
@@ -286,7 +287,7 @@ def train_in_processes(
                         f"training {job.name} ({job.out}) failed with exit code {code}; "
                         f"its log, {log}, ends with:\n{_log_tail(log)}"
                     )
-                steps = _steps_done(job.out)
+                steps = steps_done(job.out)
                 last_steps, last_time = seen[job.name]
                 if steps > last_steps:
                     now = time.perf_counter()

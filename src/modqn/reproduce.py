@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError
+from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError, check_count
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.paper_results import paper_priority_sets, paper_sums
 from modqn.parallel import Job, Parallel, choose_core_groups, train_in_processes
@@ -180,6 +180,19 @@ def write_reports(out: Path, ours: dict[str, Table], paper: dict[str, Table]) ->
     return {"ours": counts, "paper_numbers": paper_counts}
 
 
+def check_reproduction_folder(out: Path) -> None:
+    """A reproduction writes into a new or empty folder, or continues one of its own (one that
+    holds a variant's run folder or log); any other folder with files in it is refused."""
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    own = [name for v in VARIANTS for name in (v, f"{v}.log")]
+    if not any((out / name).exists() for name in own):
+        raise ConfigError(
+            f"out: {out} is not empty and holds no reproduction (no {', '.join(own)}); "
+            "give a new folder"
+        )
+
+
 def reproduce(
     preset: str = "quick",
     seeds: int = 6,
@@ -203,8 +216,10 @@ def reproduce(
     config = config.replace(
         train=dataclasses.replace(config.train, decision_value_losses=decision_value_losses)
     )
-    if episodes is not None and episodes <= 0:
-        raise ConfigError(f"episodes: must be positive, got {episodes}")
+    check_count(seeds, "seeds")
+    if episodes is not None:
+        check_count(episodes, "episodes")
+    check_reproduction_folder(Path(out))
     out = make_folder(Path(out), "out")
     started = time.perf_counter()
     paths, cores = train_variants(config, seeds, out, progress, parallel)

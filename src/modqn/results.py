@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.config import PAPER_PRIORITY_SETS, ConfigError, check_priorities
+from modqn.config import PAPER_PRIORITY_SETS, ConfigError, check_count, check_priorities
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.evaluation import EvalResult, evaluate
 
@@ -175,12 +175,14 @@ def evaluate_runs(
     in `summarise` (spread = std over the runs' seeds of that variant), and with `random`
     "random_policy": {ca, fc, rg, total}.
     """
-    from modqn.checkpoint import load_run
+    from modqn.checkpoint import load_run, make_file_folder
 
-    if episodes is not None and episodes <= 0:
-        raise ConfigError(f"episodes: must be positive, got {episodes}")
+    if episodes is not None:
+        check_count(episodes, "episodes")
     if plot is not None and Path(plot).suffix.lower() not in PLOT_SUFFIXES:
         raise ConfigError(f"plot: {plot} is not a {', '.join(PLOT_SUFFIXES)} file name")
+    if plot is not None:
+        make_file_folder(plot, "plot")  # before the evaluation, not after it
     sets = resolve_priority_sets(priorities, priority_sets)
     if not run_dirs:
         raise ConfigError("runs: give at least one run folder")

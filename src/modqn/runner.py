@@ -7,6 +7,7 @@ import dataclasses
 import functools
 import shutil
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -14,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from modqn import checkpoint as ckpt
-from modqn.config import Config, ConfigError, EvalConfig, parse_module_sources
+from modqn.config import Config, ConfigError, EvalConfig, check_count, parse_module_sources
 from modqn.env.constants import OBJECTIVE_SHORT
+from modqn.lock import LOCK_NAME, check_not_in_use, hold_run
 from modqn.train import StepMetrics, make_train, over_seeds, seed_keys
 from modqn.tree import committed, where_leading
 
@@ -76,8 +78,7 @@ def finite_seeds(params) -> jax.Array:
 
 def check_run_args(seeds: int, seed: int, resume: bool, force: bool) -> None:
     """The checks of a training call that need no files."""
-    if seeds <= 0:
-        raise ConfigError(f"seeds: must be positive, got {seeds}")
+    check_count(seeds, "seeds")
     if seed < 0 or seed + seeds > 2**32:
         raise ConfigError(
             f"seed: the seeds must lie in [0, 2**32), got {seed} to {seed + seeds - 1}"
@@ -96,7 +97,8 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
     check_run_args(seeds, seed, resume, force)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"out: {out} is a file, not a run folder")
-    if out.exists() and any(out.iterdir()):
+    check_not_in_use(out)
+    if out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
         if resume:
             info = ckpt.read_run_info(out)
             old = ckpt.read_config(out)
@@ -230,9 +232,43 @@ def read_metrics(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+def _is_complete(row: dict) -> bool:
+    """Whether a metrics.csv row has every column, each a number."""
+    if None in row or set(row) != set(METRIC_COLUMNS):
+        return False
+    try:
+        [float(row[c]) for c in METRIC_COLUMNS]
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 def _truncate_metrics(path: Path, step: int) -> list[dict]:
-    """Drop rows written after the checkpoint being resumed (they will be replayed)."""
-    rows = [r for r in read_metrics(path) if int(r["env_step"]) <= step]
+    """Drop rows written after the checkpoint being resumed (they will be replayed). A last row
+    cut short (the process stopped while writing it: rows are written before the chunk's
+    checkpoint) is dropped, and said; a malformed row before it is an error naming its line."""
+    if not Path(path).exists():
+        if step > 0:
+            warnings.warn(
+                f"{path} is missing: a new one begins, with the episodes from step {step} on",
+                ckpt.RunWarning,
+                stacklevel=3,
+            )
+        rows = []
+    else:
+        rows = read_metrics(path)
+    for index, row in enumerate(rows):
+        if not _is_complete(row):
+            line = index + 2  # after the header, counted from 1
+            if index < len(rows) - 1:
+                raise ckpt.RunError(f"{path}: line {line} is malformed; mend or remove it")
+            warnings.warn(
+                f"{path}: its last line ({line}) is cut short and dropped",
+                ckpt.RunWarning,
+                stacklevel=3,
+            )
+            rows = rows[:index]
+    rows = [r for r in rows if int(r["env_step"]) <= step]
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(METRIC_COLUMNS)
@@ -287,6 +323,21 @@ def train_run(
         modules = initial_modules(config, seeds, replacing=out if force else None)
     resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
     ckpt.make_folder(out, "out")
+    with hold_run(out):
+        return _train_in_folder(config, out, seeds, seed, resuming, modules, progress)
+
+
+def _train_in_folder(
+    config: Config,
+    out: Path,
+    seeds: int,
+    seed: int,
+    resuming: bool,
+    modules: dict,
+    progress: bool,
+) -> Path:
+    """`train_run` once its folder is checked and held: train, save, select, report."""
+    tc = config.train
     seed_ids = list(range(seed, seed + seeds))
     info = {
         "format": ckpt.RUN_FORMAT,
@@ -356,6 +407,10 @@ def train_run(
             if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
                 _plot_curve(out, metrics_path)
                 last_plot, plotted_step = time.perf_counter(), step
+    except KeyboardInterrupt:
+        info["status"] = "interrupted"  # at the last complete checkpoint, info["steps_done"]
+        ckpt.write_json_atomic(out / "run.json", info)
+        raise
     finally:
         bar.close()
         store.close()

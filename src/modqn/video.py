@@ -8,8 +8,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from modqn.checkpoint import make_folder
-from modqn.config import ConfigError, check_priorities
+from modqn.checkpoint import make_file_folder
+from modqn.config import ConfigError, check_count, check_priorities
 from modqn.env.viewer import compose_frame
 from modqn.evaluation import Trace, trace_episode
 
@@ -23,8 +23,7 @@ def run_trace(
     seeds = len(run.seeds)
     if not 0 <= seed_index < seeds:
         raise ConfigError(f"seed_index: {seed_index} not in 0..{seeds - 1} ({run.path})")
-    if episode < 0:
-        raise ConfigError(f"episode: must be non-negative, got {episode}")
+    check_count(episode, "episode", 0)
     config = run.config
     return trace_episode(
         jax.tree.map(lambda x: x[seed_index], run.params),
@@ -71,8 +70,7 @@ def write_video(frames: list[np.ndarray], out: Path, fps: int = 20) -> Path:
         raise ConfigError(f"out: video must end in .mp4 or .gif, got {out.name!r}")
     if not frames:
         raise ConfigError("write_video: no frames to write")
-    if fps <= 0:
-        raise ConfigError(f"fps: must be positive, got {fps}")
+    check_count(fps, "fps")
     import imageio.v2 as imageio
 
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -117,11 +115,8 @@ def render_episode(
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise ConfigError(f"out: video must end in .mp4 or .gif, got {out.name!r}")
-    if max_steps <= 0:
-        raise ConfigError(f"max_steps: must be positive, got {max_steps}")
-    if out.is_dir():
-        raise ConfigError(f"out: {out} is a folder, not a video file")
-    make_folder(out.parent, "out")  # before the episode is played
+    check_count(max_steps, "max_steps")
+    make_file_folder(out, "out")  # before the episode is played
     priorities = (1.0, 1.0, 1.0) if priorities is None else priorities
     trace = run_trace(run, priorities, seed_index, episode, max_steps)
     return write_video(trace_frames(trace, size), out, fps)
