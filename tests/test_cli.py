@@ -187,3 +187,23 @@ def test_module_flags_reach_the_config_and_a_missing_source_is_named(tmp_path, c
         main([*argv, "--train.frozen", "ca", "xx"])
     assert exit_info.value.code != 0
     assert "train.frozen: unknown objective 'xx'" in capsys.readouterr().err
+
+
+def test_the_command_ends_at_once_after_ctrl_c(monkeypatch):
+    import modqn.cli as cli
+
+    class Ended(Exception):
+        pass
+
+    def fake_exit(code):  # os._exit would end the test process too
+        raise Ended(code)
+
+    monkeypatch.setattr(cli.os, "_exit", fake_exit)
+    monkeypatch.setattr(cli, "main", lambda: 130)
+    with pytest.raises(Ended) as ended:
+        cli.console()
+    assert ended.value.args == (130,)
+    monkeypatch.setattr(cli, "main", lambda: 2)
+    with pytest.raises(SystemExit) as exited:  # other codes leave through Python's exit
+        cli.console()
+    assert exited.value.code == 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import warnings
 from dataclasses import dataclass
@@ -361,5 +362,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def console() -> None:
+    """The `modqn` command: `main`'s exit status. After Ctrl-C, once what was kept has been
+    said, the process ends at once (`os._exit`): JAX's threads may still be compiling, and
+    Python's interpreter shutdown beside them can crash (SIGSEGV) after a clean message."""
+    code = main()
+    if code == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()
