@@ -1,6 +1,7 @@
 """End to end on the smoke preset: train both variants, evaluate, tables, figures, CLI faces."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -134,6 +135,15 @@ def test_evaluate_runs_bad_inputs(reproduced, tmp_path):
         evaluate_runs([tmp_path / "foreign"])
     with pytest.raises(ConfigError, match="unknown 'tables'"):
         evaluate_runs(run, priority_sets="tables")
+    with pytest.raises(ConfigError, match=r"runs: .*dv is given twice"):
+        evaluate_runs([reproduced / "dv", reproduced / "nodv", reproduced / "dv"])
+    # A run that has not finished is evaluated, and said.
+    unfinished = tmp_path / "unfinished"
+    shutil.copytree(reproduced / "dv", unfinished)
+    info = json.loads((unfinished / "run.json").read_text())
+    (unfinished / "run.json").write_text(json.dumps(info | {"status": "interrupted"}))
+    with pytest.warns(RunWarning, match=r"unfinished: the run is not finished .*'interrupted'"):
+        evaluate_runs([unfinished], episodes=2, json=True)
     # A plot that could not be written is named before the evaluation, not after it.
     (tmp_path / "sets.png").mkdir()
     with pytest.raises(ConfigError, match=r"plot: .*sets\.png is a folder, not a file name"):

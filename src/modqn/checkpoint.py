@@ -61,6 +61,7 @@ class Run:
     seeds: tuple[int, ...]
     params: Any
     which: str
+    status: str = "complete"  # run.json's: running, interrupted, diverged or complete
 
     @property
     def variant(self) -> str:
@@ -362,7 +363,8 @@ def load_run(run_dir: Path | str, which: Literal["best", "last"] = "best") -> Ru
         _, params = store.restore_params(which, abstract_params(config, len(seeds)))
     finally:
         store.close()
-    return Run(path=run_dir, config=config, seeds=seeds, params=params, which=which)
+    status = str(info.get("status", "complete"))
+    return Run(path=run_dir, config=config, seeds=seeds, params=params, which=which, status=status)
 
 
 def load_modules(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -175,7 +176,7 @@ def evaluate_runs(
     in `summarise` (spread = std over the runs' seeds of that variant), and with `random`
     "random_policy": {ca, fc, rg, total}.
     """
-    from modqn.checkpoint import load_run, make_file_folder
+    from modqn.checkpoint import RunWarning, load_run, make_file_folder
 
     if episodes is not None:
         check_count(episodes, "episodes")
@@ -186,7 +187,19 @@ def evaluate_runs(
     sets = resolve_priority_sets(priorities, priority_sets)
     if not run_dirs:
         raise ConfigError("runs: give at least one run folder")
+    folders = [Path(d).resolve() for d in run_dirs]
+    for i, folder in enumerate(folders):
+        if folder in folders[:i]:
+            raise ConfigError(f"runs: {run_dirs[i]} is given twice (its models would count twice)")
     runs = [load_run(Path(d), which=which) for d in run_dirs]
+    for run in runs:
+        if run.status != "complete":
+            warnings.warn(
+                f"{run.path}: the run is not finished (status {run.status!r}); its {which} "
+                "params so far are evaluated",
+                RunWarning,
+                stacklevel=2,
+            )
     if swaps:
         runs = [with_swapped_modules(run, swaps, which) for run in runs]
     results = evaluate_loaded(runs, sets, episodes)
