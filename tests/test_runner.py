@@ -540,3 +540,16 @@ def test_an_interrupted_training_says_so_in_its_run_file(tmp_path, monkeypatch):
         train_run(CONFIG, run, seeds=2, progress=False)
     info = json.loads((run / "run.json").read_text())
     assert info["status"] == "interrupted" and info["steps_done"] == 200
+
+
+def test_a_second_ctrl_c_is_ignored_while_the_first_is_handled():
+    import os
+    import signal
+
+    from modqn.runner import sigint_ignored
+
+    before = signal.getsignal(signal.SIGINT)
+    with sigint_ignored():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        os.kill(os.getpid(), signal.SIGINT)  # would raise KeyboardInterrupt here otherwise
+    assert signal.getsignal(signal.SIGINT) is before

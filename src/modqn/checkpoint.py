@@ -8,6 +8,7 @@ A run folder holds:
   set_aside/          checkpoints a resume stepped back past: damaged ones, and best params
                       newer than the step resumed from (training saves those steps again)
   metrics.csv         one row per finished training episode
+  .lock               held by the process training the run (`modqn.lock`)
   training_curve.png  smoothed total reward over episodes
 
 Orbax writes each checkpoint into a temporary folder and renames it when complete, so an

@@ -351,11 +351,12 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, RunError, PlayError, WorkerError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
-    except Interrupted as interrupted:
-        print(f"modqn {command}: interrupted; {interrupted}", file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:
-        print(f"modqn {command}: interrupted", file=sys.stderr)
+    except (Interrupted, KeyboardInterrupt) as interrupted:
+        from modqn.runner import sigint_ignored
+
+        said = f"; {interrupted}" if isinstance(interrupted, Interrupted) else ""
+        with sigint_ignored():  # a second Ctrl-C does not turn the message into a traceback
+            print(f"modqn {command}: interrupted{said}", file=sys.stderr)
         return 130
     finally:
         warnings.showwarning = default_show

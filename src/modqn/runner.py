@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import functools
 import shutil
+import signal
+import threading
 import time
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import jax
@@ -374,6 +378,7 @@ def _train_in_folder(
     ckpt.write_json_atomic(out / "run.json", info)
 
     bar = TrainProgress(progress, {"train": (tc.total_steps, step)})
+    interrupted = False
     last_plot, plotted_step = time.perf_counter(), None
     try:
         while step < tc.total_steps:
@@ -408,17 +413,35 @@ def _train_in_folder(
                 _plot_curve(out, metrics_path)
                 last_plot, plotted_step = time.perf_counter(), step
     except KeyboardInterrupt:
-        info["status"] = "interrupted"  # at the last complete checkpoint, info["steps_done"]
-        ckpt.write_json_atomic(out / "run.json", info)
+        interrupted = True
         raise
     finally:
-        bar.close()
-        store.close()
+        # After a Ctrl-C a second one does not cut short the saving of where the run stands.
+        with sigint_ignored() if interrupted else contextlib.nullcontext():
+            if interrupted:  # at the last complete checkpoint, info["steps_done"]
+                info["status"] = "interrupted"
+                ckpt.write_json_atomic(out / "run.json", info)
+            bar.close()
+            store.close()
     info["status"] = "complete"
     ckpt.write_json_atomic(out / "run.json", info)
     if plotted_step != step:  # not drawn after the last chunk already
         _plot_curve(out, metrics_path)
     return out
+
+
+@contextlib.contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """Ctrl-C ignored for the block (the work that follows a first one: saying where the run
+    stands, closing the store); as it was after. Only the main thread can set it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _plot_curve(out: Path, metrics_path: Path) -> None:
