@@ -108,3 +108,11 @@ def test_efficiency_rounds_divide_each_update_by_its_own_rounds_matmul(clock, mo
         assert measured[name]["efficiency"] == pytest.approx(0.5)
     assert log[:6] == ["alone", "alone", "scan", "scan", "matmul", "matmul"]
     assert log[6:] == (["matmul"] * 3 + ["alone"] * 3 + ["scan"] * 3) * 3
+
+
+def test_a_pinned_update_worker_times_its_own_cores_matmul():
+    # The worker's figures come back through its stdout as JSON: its update's ms and the
+    # matmul rate of its own core(s), timed beside the update.
+    (figures,) = train_bench.pinned_at_once("_update_worker", [["VALID", "0"]])
+    assert set(figures) == {"ms", "matmul_gflops"}
+    assert figures["ms"] > 0 and figures["matmul_gflops"] > 0

@@ -231,10 +231,19 @@ def _loop_worker(argv: list[str]) -> None:
 
 
 def _update_worker(argv: list[str]) -> None:
-    """One of `pinned_all_at_once`'s processes: the default update, in ms (median of 20)."""
-    call = update_call(_worker_config(argv))
+    """One of `pinned_all_at_once`'s processes: the default update timed in 6 rounds
+    interleaved with the matmul on this process's core (`efficiency_rounds`), as
+    {"ms": ms per update, "matmul_gflops": this core's matmul rate}."""
+    config = _worker_config(argv)
+    call = update_call(config)
+    gflop_per_update = count_update_flops(config.network, BATCH_SIZE, NUM_OBJECTIVES) / 1e9
     jax.block_until_ready(call())  # compiled before "ready"
-    _ready_then_time(lambda: _time_ms(call, 20))
+
+    def timed() -> dict[str, float]:
+        measured = efficiency_rounds({"update": (call, 1)}, gflop_per_update, rounds=6)
+        return {"ms": measured["update"]["ms"], "matmul_gflops": measured["matmul"]["gflops"]}
+
+    _ready_then_time(timed)
 
 
 def _seeds_loop_worker(argv: list[str]) -> None:
@@ -248,14 +257,14 @@ def _seeds_loop_worker(argv: list[str]) -> None:
     _ready_then_time(lambda: float(np.median([timed() for _ in range(chunks)])))
 
 
-def _ready_then_time(timed: Callable[[], float]) -> None:
-    """Say "ready" (compiled and set up), wait for a line on stdin, print `timed()`."""
+def _ready_then_time(timed: Callable[[], object]) -> None:
+    """Say "ready" (compiled and set up), wait for a line on stdin, print `timed()` as JSON."""
     print("ready", flush=True)
     sys.stdin.readline()
-    print(timed(), flush=True)
+    print(json_module.dumps(timed()), flush=True)
 
 
-def pinned_all_at_once(worker: str, padding: str, border: int = 0) -> list[float] | None:
+def pinned_all_at_once(worker: str, padding: str, border: int = 0) -> list | None:
     """`worker`'s figure (`_loop_worker` or `_update_worker`) in one process per core, each
     pinned to its core as `modqn.parallel` pins its workers, all timed at the same moment once
     every one is set up; None with fewer than 2 cores to pin to."""
@@ -267,9 +276,10 @@ def pinned_all_at_once(worker: str, padding: str, border: int = 0) -> list[float
     return pinned_at_once(worker, [[padding, str(border)]] * cores)
 
 
-def pinned_at_once(worker: str, args: list[list[str]]) -> list[float]:
-    """`worker(args[i])`'s figure in process i, the processes pinned to this process's cores
-    split into `len(args)` groups, all timed at the same moment once every one is set up."""
+def pinned_at_once(worker: str, args: list[list[str]]) -> list:
+    """`worker(args[i])`'s figure (read back from JSON) in process i, the processes pinned to
+    this process's cores split into `len(args)` groups, all timed at the same moment once
+    every one is set up."""
     import os
 
     from modqn.parallel import core_groups, pinned_python, wait_or_kill
@@ -289,7 +299,7 @@ def pinned_at_once(worker: str, args: list[list[str]]) -> list[float]:
         for p in procs:
             p.stdin.write("go\n")
             p.stdin.flush()
-        return [float(p.stdout.readline()) for p in procs]
+        return [json_module.loads(p.stdout.readline()) for p in procs]
     finally:
         for p in procs:  # a closed stdin lets a waiting process go on and exit
             p.stdin.close()
@@ -318,7 +328,8 @@ def run_train_bench(
     `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost,
     `loop_env_steps_per_s` one seed's whole training loop in this process and
     `pinned_processes_...` the update and the loop in one process per core, all at once
-    (`pinned_processes_efficiency`: their updates' GFLOP/s together, over the matmul rate).
+    (`pinned_processes_efficiency`: their updates' GFLOP/s together over their cores' matmul
+    rates together, each process timing its own core's matmul interleaved with its updates).
     """
     base = Config(network=NetworkConfig(padding=padding, border=border))
     default = make_network(base.network)
@@ -368,11 +379,14 @@ def run_train_bench(
         "loop_env_steps_per_s": loop_steps_per_s(base),
     }
     # One process per core, all at once (as the reproduction trains its two variants).
-    pinned_ms = pinned_all_at_once("_update_worker", padding, border)
+    pinned = pinned_all_at_once("_update_worker", padding, border) or []
     pinned_loops = pinned_all_at_once("_loop_worker", padding, border)
-    result["pinned_processes_ms_per_update"] = pinned_ms
+    pinned_ms = [p["ms"] for p in pinned]
+    pinned_rates = [p["matmul_gflops"] for p in pinned]
+    result["pinned_processes_ms_per_update"] = pinned_ms or None
+    result["pinned_processes_matmul_gflops"] = pinned_rates or None
     result["pinned_processes_efficiency"] = (
-        None if pinned_ms is None else efficiency(gflop_per_update, pinned_ms, peak)
+        efficiency(gflop_per_update, pinned_ms, sum(pinned_rates)) if pinned else None
     )
     result["pinned_processes_loop_env_steps_per_s"] = pinned_loops
     result["pinned_processes_total_env_steps_per_s"] = (
