@@ -203,6 +203,16 @@ def test_the_command_ends_at_once_after_ctrl_c(monkeypatch):
     with pytest.raises(Ended) as ended:
         cli.console()
     assert ended.value.args == (130,)
+
+    class ClosedPipe:  # `modqn train ... | head`, the reader gone
+        def flush(self):
+            raise BrokenPipeError
+
+    monkeypatch.setattr(cli.sys, "stdout", ClosedPipe())
+    with pytest.raises(Ended) as ended:
+        cli.console()
+    assert ended.value.args == (130,)
+    monkeypatch.undo()
     monkeypatch.setattr(cli, "main", lambda: 2)
     with pytest.raises(SystemExit) as exited:  # other codes leave through Python's exit
         cli.console()

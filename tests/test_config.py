@@ -3,6 +3,8 @@
 import dataclasses
 import json
 
+import jax
+import numpy as np
 import pytest
 
 from modqn.config import (
@@ -47,7 +49,8 @@ from modqn.config import (
         ({"adam_eps": 0.0}, "train.adam_eps"),
         ({"adam_eps": -1.0}, "train.adam_eps"),
         ({"reward_coupling": float("nan")}, "train.reward_coupling"),
-        ({"max_grad_norm": float("inf")}, "train.max_grad_norm"),
+        ({"max_grad_norm": float("nan")}, "train.max_grad_norm"),
+        ({"max_grad_norm": -1.0}, "train.max_grad_norm"),
         ({"mu_scale": float("inf")}, "train.mu_scale"),
         ({"target_update_period": 2**31}, "train.target_update_period"),
         ({"epsilon_decay_steps": 3_000_000_000}, "train.epsilon_decay_steps"),
@@ -74,15 +77,20 @@ def test_bad_network_values_name_the_field(overrides, field):
     assert NetworkConfig(layout="fused", conv="mixed").layout == "fused"
 
 
-def test_counts_beyond_int32_and_negative_eval_seeds_are_named():
+def test_counts_beyond_int32_and_eval_seeds_beyond_uint32_are_named():
     # Step counts reach the compiled program as int32: a larger one would not fit.
     assert TrainConfig(target_update_period=INT32_MAX).target_update_period == INT32_MAX
     with pytest.raises(ConfigError, match=r"env\.max_steps: must be at most 2147483647"):
         EnvConfig(max_steps=3_000_000_000)
     with pytest.raises(ConfigError, match=r"eval\.max_steps: must be at most"):
         EvalConfig(max_steps=2**31)
-    with pytest.raises(ConfigError, match=r"eval\.seed: must be non-negative, got -1"):
-        EvalConfig(seed=-1)
+    # A seed is a key's uint32: all of [0, 2**32), and nothing outside it.
+    assert EvalConfig(seed=2**32 - 1).seed == 2**32 - 1
+    for seed in (-1, 2**32):
+        with pytest.raises(
+            ConfigError, match=rf"eval\.seed: must lie in \[0, 2\*\*32\), got {seed}"
+        ):
+            EvalConfig(seed=seed)
     with pytest.raises(ConfigError, match=r"network\.hidden: must be at most"):
         NetworkConfig(hidden=2**40)
     assert check_count(0, "episode", 0) == 0 and check_count(INT32_MAX, "episodes") == INT32_MAX
@@ -166,3 +174,23 @@ def test_a_config_written_before_border_reads_as_no_border():
     data = Config.quick().to_dict()
     assert data["network"].pop("border") == 1
     assert Config.from_dict(data).network.border == 0
+
+
+def test_an_infinite_gradient_clip_is_taken_as_no_clip():
+    # Written as "Infinity" in the config of a run that trained with it.
+    train = TrainConfig(max_grad_norm=float("inf"))
+    data = Config(train=train).to_dict()
+    assert Config.from_dict(json.loads(json.dumps(data))).train.max_grad_norm == float("inf")
+
+
+def test_a_config_with_a_negative_eval_seed_loads_with_the_same_key():
+    # Configs written before eval.seed was checked could hold a negative int32 seed; JAX made
+    # the key of -s from 2**32 - s, which the loaded config now holds.
+    data = Config().to_dict()
+    data["eval"]["seed"] = -1
+    loaded = Config.from_dict(data)
+    assert loaded.eval.seed == 2**32 - 1
+    np.testing.assert_array_equal(
+        jax.random.key_data(jax.random.key(-1)),
+        jax.random.key_data(jax.random.key(loaded.eval.seed)),
+    )

@@ -160,6 +160,9 @@ def test_tensor_norm_clipping_scales_only_the_tensors_above_the_norm():
     np.testing.assert_array_equal(clipped["small"], grads["small"])
     zero, _ = clip_by_tensor_norm(10.0).update({"z": jnp.zeros(3)}, optax.EmptyState())
     np.testing.assert_array_equal(zero["z"], 0.0)
+    # An infinite norm clips nothing (inf / inf would make NaN of every gradient).
+    unclipped, _ = clip_by_tensor_norm(float("inf")).update(grads, optax.EmptyState())
+    np.testing.assert_array_equal(unclipped["big"], grads["big"])
 
 
 @pytest.mark.parametrize("grad_clip", ["per_tensor", "global"])

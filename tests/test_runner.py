@@ -519,6 +519,29 @@ def test_a_run_being_trained_is_refused_and_kept(full_run, tmp_path):
     train_run(CONFIG, empty, seeds=1, progress=False)
 
 
+def test_force_empties_the_run_under_its_lock(full_run, tmp_path, monkeypatch):
+    import modqn.runner as runner
+    from modqn.lock import check_not_in_use
+
+    copy = tmp_path / "replaced"
+    shutil.copytree(full_run, copy)
+    (copy / ".lock").touch()
+    lock_inode = (copy / ".lock").stat().st_ino
+    rmtree, refused = shutil.rmtree, []
+
+    def checked_rmtree(path, *args, **kwargs):  # another process starting now is refused
+        with pytest.raises(RunError, match="another process is training this run"):
+            check_not_in_use(copy)
+        refused.append(Path(path).name)
+        rmtree(path, *args, **kwargs)
+
+    monkeypatch.setattr(runner.shutil, "rmtree", checked_rmtree)
+    runner.prepare_run_dir(copy, CONFIG, 1, 0, resume=False, force=True)
+    assert "checkpoints" in refused
+    assert [p.name for p in copy.iterdir()] == [".lock"]
+    assert (copy / ".lock").stat().st_ino == lock_inode  # the same lock, never deleted
+
+
 def test_an_interrupted_training_says_so_in_its_run_file(tmp_path, monkeypatch):
     import modqn.runner as runner
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -369,8 +370,9 @@ def console() -> None:
     Python's interpreter shutdown beside them can crash (SIGSEGV) after a clean message."""
     code = main()
     if code == 130:
-        sys.stdout.flush()
-        sys.stderr.flush()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError):  # a closed pipe has nobody left to read it
+                stream.flush()
         os._exit(code)
     sys.exit(code)
 

@@ -34,14 +34,19 @@ def _require(ok: bool, field_name: str, message: str) -> None:
         raise ConfigError(f"{field_name}: {message}")
 
 
-# Step counts, periods and sizes reach jitted code as int32; a seed becomes a 32-bit key.
+# Step counts, periods and sizes reach jitted code as int32; seeds (training's and the
+# evaluation's) lie in [0, SEED_LIMIT): a key's seed is a uint32.
 INT32_MAX = 2**31 - 1
+SEED_LIMIT = 2**32
 
 
-def _require_int32(section: object, prefix: str) -> None:
-    """Every integer field of a config section fits the int32 it becomes in jitted code."""
+def _require_int32(section: object, prefix: str, exempt: tuple[str, ...] = ()) -> None:
+    """Every integer field of a config section but `exempt` fits the int32 it becomes in
+    jitted code."""
     for f in dataclasses.fields(section):
         value = getattr(section, f.name)
+        if f.name in exempt:
+            continue
         if isinstance(value, int) and not isinstance(value, bool):
             _require(
                 abs(value) <= INT32_MAX,
@@ -234,7 +239,7 @@ class TrainConfig:
     huber: bool = True
     """Huber (the reference) instead of squared TD errors."""
     max_grad_norm: float = 10.0
-    """Gradient-norm clip (0 disables)."""
+    """Gradient-norm clip (0 or inf disables)."""
     grad_clip: Literal["per_tensor", "global"] = "per_tensor"
     """'per_tensor': each gradient array apart (the reference's baselines DQN); 'global': all."""
     reward_coupling: float = 0.1
@@ -275,7 +280,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         _require_int32(self, "train")
-        finite = ("adam_eps", "discount", "epsilon_start", "epsilon_end", "max_grad_norm")
+        finite = ("adam_eps", "discount", "epsilon_start", "epsilon_end")
         _require_finite(self, "train", finite + ("reward_coupling", "mu_scale"))
         for name in ("total_steps", "num_envs", "replay_size", "batch_size", "chunk_steps"):
             value = getattr(self, name)
@@ -302,7 +307,11 @@ class TrainConfig:
         _require(self.adam_eps > 0, "train.adam_eps", f"must be positive, got {self.adam_eps}")
         _require(self.learning_starts >= 0, "train.learning_starts", "must be non-negative")
         _require(self.epsilon_decay_steps > 0, "train.epsilon_decay_steps", "must be positive")
-        _require(self.max_grad_norm >= 0, "train.max_grad_norm", "must be non-negative")
+        _require(  # NaN fails this too
+            self.max_grad_norm >= 0,
+            "train.max_grad_norm",
+            f"must be non-negative (0 or inf: no clip), got {self.max_grad_norm}",
+        )
         _require(
             self.grad_clip in ("per_tensor", "global"),
             "train.grad_clip",
@@ -359,13 +368,16 @@ class EvalConfig:
     episodes: int = 100
     """Episodes per model and priority set."""
     seed: int = 12345
-    """Evaluation key: episode i draws its layout from this key and i, for every run and set."""
+    """Evaluation key (in [0, 2**32)): episode i draws its layout from this key and i, for
+    every run and set."""
     max_steps: int = 2000
     """Step limit of an evaluation episode."""
 
     def __post_init__(self) -> None:
-        _require_int32(self, "eval")
-        _require(self.seed >= 0, "eval.seed", f"must be non-negative, got {self.seed}")
+        _require_int32(self, "eval", exempt=("seed",))  # a key's seed is a uint32
+        _require(
+            0 <= self.seed < SEED_LIMIT, "eval.seed", f"must lie in [0, 2**32), got {self.seed}"
+        )
         _require(self.episodes > 0, "eval.episodes", f"must be positive, got {self.episodes}")
         _require(self.max_steps > 0, "eval.max_steps", f"must be positive, got {self.max_steps}")
 
@@ -463,11 +475,15 @@ class Config:
             train["priorities"] = tuple(train["priorities"])
             for name in ("init_modules", "frozen"):  # lists in JSON; absent in older configs
                 train[name] = tuple(train.get(name, ()))
+            evaluation = dict(data["eval"])
+            # Before eval.seed was checked, a negative int32 was taken; -s gives 2**32 - s's key.
+            if isinstance(evaluation.get("seed"), int) and -(2**31) <= evaluation["seed"] < 0:
+                evaluation["seed"] %= SEED_LIMIT
             return Config(
                 env=EnvConfig(**data["env"]),
                 network=NetworkConfig(**data["network"]),
                 train=TrainConfig(**train),
-                eval=EvalConfig(**data["eval"]),
+                eval=EvalConfig(**evaluation),
                 preset=data.get("preset", "custom"),
             )
         except (KeyError, TypeError) as error:

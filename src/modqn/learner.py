@@ -28,13 +28,15 @@ class LearnerState:
 def clip_by_tensor_norm(max_norm: float) -> optax.GradientTransformation:
     """Each gradient array g scaled to an L2 norm of at most max_norm:
     g * max_norm / max(||g||, max_norm), TensorFlow's `clip_by_norm`, which the reference's
-    baselines DQN applies to every variable's gradient apart."""
+    baselines DQN applies to every variable's gradient apart (an infinite max_norm clips
+    nothing)."""
 
     def update(updates, state, params=None):
         del params
 
         def clip(g: jax.Array) -> jax.Array:
-            return g * (max_norm / jnp.maximum(jnp.sqrt(jnp.sum(jnp.square(g))), max_norm))
+            norm = jnp.sqrt(jnp.sum(jnp.square(g)))
+            return jnp.where(norm > max_norm, g * (max_norm / norm), g)
 
         return jax.tree.map(clip, updates), state
 
@@ -48,8 +50,9 @@ def frozen_modules(config: Config) -> frozenset[int]:
 
 def make_optimizer(config: Config) -> optax.GradientTransformation:
     """Adam (learning_rate, adam_eps) after clipping the gradients (max_grad_norm, per tensor
-    or global as grad_clip says; 0 disables). The modules of `train.frozen` get no update and
-    no optimiser state (the global clip then measures the learning modules only)."""
+    or global as grad_clip says; 0 disables, and so does inf). The modules of `train.frozen`
+    get no update and no optimiser state (the global clip then measures the learning modules
+    only)."""
     train = config.train
     adam = optax.adam(train.learning_rate, eps=train.adam_eps)
     if train.max_grad_norm <= 0:

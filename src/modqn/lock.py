@@ -28,17 +28,20 @@ def _in_use_error(folder: Path) -> RunError:
     )
 
 
+def _open_lock(folder: Path):
+    path = Path(folder) / LOCK_NAME
+    try:
+        return open(path, "a")
+    except OSError as error:
+        raise RunError(f"{path}: cannot open the run's lock file ({error})") from error
+
+
 def check_not_in_use(folder: Path) -> None:
     """Raise RunError if a process holds `folder`'s lock (before anything would touch it)."""
-    path = Path(folder) / LOCK_NAME
-    if fcntl is None or not path.is_file():
+    if fcntl is None or not (Path(folder) / LOCK_NAME).is_file():
         return
-    with open(path, "a") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise _in_use_error(Path(folder)) from None
-        fcntl.flock(f, fcntl.LOCK_UN)
+    with hold_run(folder):
+        pass
 
 
 @contextlib.contextmanager
@@ -47,7 +50,7 @@ def hold_run(folder: Path) -> Iterator[None]:
     if fcntl is None:
         yield
         return
-    with open(Path(folder) / LOCK_NAME, "a") as f:
+    with _open_lock(folder) as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -19,7 +19,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from modqn import checkpoint as ckpt
-from modqn.config import Config, ConfigError, EvalConfig, check_count, parse_module_sources
+from modqn.config import (
+    SEED_LIMIT,
+    Config,
+    ConfigError,
+    EvalConfig,
+    check_count,
+    parse_module_sources,
+)
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.lock import LOCK_NAME, check_not_in_use, hold_run
 from modqn.train import StepMetrics, make_train, over_seeds, seed_keys
@@ -83,7 +90,7 @@ def finite_seeds(params) -> jax.Array:
 def check_run_args(seeds: int, seed: int, resume: bool, force: bool) -> None:
     """The checks of a training call that need no files."""
     check_count(seeds, "seeds")
-    if seed < 0 or seed + seeds > 2**32:
+    if seed < 0 or seed + seeds > SEED_LIMIT:
         raise ConfigError(
             f"seed: the seeds must lie in [0, 2**32), got {seed} to {seed + seeds - 1}"
         )
@@ -141,7 +148,14 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                 f"--force {out}: the folder is not a modqn run; refusing to delete it"
             )
         ckpt.read_run_info(out, check_seeds=False)  # a run, even one whose seeds are damaged
-        shutil.rmtree(out)
+        with hold_run(out):  # emptied under its lock, which stays: no one trains there meanwhile
+            for path in out.iterdir():
+                if path.name == LOCK_NAME:
+                    continue
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink()
     elif resume:
         raise ConfigError(f"--resume {out}: no run there to resume")
     for above in out.absolute().parents:  # the folder is created by the caller, when it starts
