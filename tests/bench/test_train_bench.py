@@ -51,8 +51,9 @@ def test_best_ms_takes_the_shortest_of_its_calls_and_no_warm_up(clock):
 
 def test_seeds_ms_per_seed_interleaves_the_counts_and_divides_by_them(clock, monkeypatch):
     log = []
-    # Per call, after the 2 warm-ups: 3 rounds x 3 calls; n seeds take n x (the round's cost).
-    rounds_ms = {1: [10, 12, 14], 2: [22, 20, 30], 4: [44, 48, 40]}
+    # Per call, after the 2 warm-ups: 3 rounds x 3 calls; n seeds take n x (the round's cost);
+    # "u" is one seed's update without vmap, timed in the same rounds.
+    rounds_ms = {"u": [9, 8, 13], 1: [10, 12, 14], 2: [22, 20, 30], 4: [44, 48, 40]}
 
     def fake_call(config, n):
         durations = [1000.0, 1000.0]  # two warm-up calls (compiling, then first run)
@@ -61,14 +62,16 @@ def test_seeds_ms_per_seed_interleaves_the_counts_and_divides_by_them(clock, mon
         return clock.call_taking(durations, log, n)
 
     monkeypatch.setattr(train_bench, "seeds_update_call", fake_call)
+    monkeypatch.setattr(train_bench, "update_call", lambda config: fake_call(config, "u"))
     per_seed = train_bench._seeds_ms_per_seed(None, (1, 2, 4), rounds=3)
     assert per_seed == {
+        "unbatched": pytest.approx(9.0),
         "1": pytest.approx(12.0),
         "2": pytest.approx(11.0),
         "4": pytest.approx(11.0),
     }
-    assert log[:6] == [1, 1, 2, 2, 4, 4]
-    assert log[6:] == [1, 1, 1, 2, 2, 2, 4, 4, 4] * 3
+    assert log[:8] == ["u", "u", 1, 1, 2, 2, 4, 4]
+    assert log[8:] == ["u", "u", "u", 1, 1, 1, 2, 2, 2, 4, 4, 4] * 3
 
 
 def test_pinned_all_at_once_needs_two_cores(monkeypatch):

@@ -133,19 +133,21 @@ def best_ms(call: Callable[[], object], calls: int = 3) -> float:
 
 
 def _seeds_ms_per_seed(config: Config, counts: Sequence[int], rounds: int) -> dict[str, float]:
-    """Per-seed ms of one update of each number of vmapped seeds, measured in interleaved
-    rounds (the minimum of 3 calls per round, the median over rounds): measured one count after
-    the other, the machine's drift decided the comparison (55.0, 53.4 and 49.7 ms per seed for
-    1, 2 and 4 SAME seeds in one such run, 46.5, 48.4 and 55.8 interleaved)."""
-    calls = {n: seeds_update_call(config, n) for n in counts}
-    for call in calls.values():
+    """Per-seed ms of one update of each number of vmapped seeds, and of one seed's update
+    not vmapped at all ("unbatched", the single-seed cost they are measured against), in
+    interleaved rounds (the minimum of 3 calls per round, the median over rounds): measured one
+    count after the other, the machine's drift decided the comparison (55.0, 53.4 and 49.7 ms
+    per seed for 1, 2 and 4 SAME seeds in one such run, 46.5, 48.4 and 55.8 interleaved)."""
+    calls = {"unbatched": (update_call(config), 1)}
+    calls |= {str(n): (seeds_update_call(config, n), n) for n in counts}
+    for call, _ in calls.values():
         jax.block_until_ready(call())
         jax.block_until_ready(call())
-    times: dict[int, list[float]] = {n: [] for n in counts}
+    times: dict[str, list[float]] = {name: [] for name in calls}
     for _ in range(rounds):
-        for n, call in calls.items():
-            times[n].append(best_ms(call) / n)
-    return {str(n): float(np.median(t)) for n, t in times.items()}
+        for name, (call, n) in calls.items():
+            times[name].append(best_ms(call) / n)
+    return {name: float(np.median(t)) for name, t in times.items()}
 
 
 def efficiency_rounds(
@@ -325,7 +327,8 @@ def run_train_bench(
     `ms_per_update` and `efficiency` are for the default ("auto") layout and convolution on
     this backend (`..._in_loop`: the same update inside a `lax.scan`, as training runs it),
     timed in `rounds` rounds interleaved with the matmul (`efficiency_rounds`);
-    `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost,
+    `layouts` has every combination, `seeds_ms_per_seed` the vmapped-seed cost beside one
+    seed's unbatched update,
     `loop_env_steps_per_s` one seed's whole training loop in this process and
     `pinned_processes_...` the update and the loop in one process per core, all at once
     (`pinned_processes_efficiency`: their updates' GFLOP/s together over their cores' matmul
