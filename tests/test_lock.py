@@ -27,22 +27,16 @@ def test_a_held_folder_is_refused_until_its_holder_lets_go(tmp_path):
 
 def test_the_lock_of_a_killed_process_is_free(tmp_path):
     # The lock file stays behind; the lock itself ended with its process.
-    holder = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            "import sys, time; from modqn.lock import hold_run\n"
-            "with hold_run(sys.argv[1]):\n print('held', flush=True); time.sleep(60)",
-            str(tmp_path),
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
+    script = (
+        "import sys, time; from modqn.lock import hold_run\n"
+        "with hold_run(sys.argv[1]):\n print('held', flush=True); time.sleep(60)"
     )
-    assert holder.stdout.readline().strip() == "held"
-    with pytest.raises(RunError, match="another process"):
-        check_not_in_use(tmp_path)
-    holder.kill()
-    holder.wait()
+    argv = [sys.executable, "-c", script, str(tmp_path)]
+    with subprocess.Popen(argv, stdout=subprocess.PIPE, text=True) as holder:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RunError, match="another process"):
+            check_not_in_use(tmp_path)
+        holder.kill()
     assert (tmp_path / LOCK_NAME).is_file()
     check_not_in_use(tmp_path)
 

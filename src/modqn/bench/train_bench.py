@@ -306,6 +306,8 @@ def pinned_at_once(worker: str, args: list[list[str]]) -> list:
         for p in procs:  # a closed stdin lets a waiting process go on and exit
             p.stdin.close()
         wait_or_kill(procs, 60.0)
+        for p in procs:
+            p.stdout.close()
 
 
 def efficiency(gflop_per_update: float, ms_per_update: Sequence[float], peak: float) -> float:
