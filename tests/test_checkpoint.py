@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 import pytest
 
-from modqn.checkpoint import CheckpointStore
+from modqn.checkpoint import CheckpointStore, make_file_folder
+from modqn.config import ConfigError
 from test_packed import _assert_bits_equal, _tree
 
 
@@ -64,3 +65,19 @@ def test_bytes_changed_on_disk_are_caught_and_the_previous_checkpoint_restores(t
     assert step == 1 and restored_meta == meta  # the checksums are not part of the meta
     _assert_bits_equal(state, tree)
     assert (tmp_path / "set_aside" / "checkpoints" / "2").is_dir()
+
+
+def test_a_file_to_write_is_tried_before_the_work_and_nothing_is_left(tmp_path):
+    new = tmp_path / "plots" / "sets.png"
+    assert make_file_folder(new, "plot") == new
+    assert new.parent.is_dir() and not new.exists()  # its folder made, no empty file left
+    old = tmp_path / "old.png"
+    old.write_bytes(b"kept")
+    make_file_folder(old, "plot")
+    assert old.read_bytes() == b"kept"
+    with pytest.raises(ConfigError, match="plot: .* is a folder, not a file name"):
+        make_file_folder(tmp_path, "plot")
+    (tmp_path / "dangling").mkdir()  # a link to a folder that is not there
+    (tmp_path / "dangling" / "x.png").symlink_to(tmp_path / "no" / "such" / "target")
+    with pytest.raises(ConfigError, match=r"plot: cannot write .*x\.png \(No such file"):
+        make_file_folder(tmp_path / "dangling" / "x.png", "plot")

@@ -148,6 +148,12 @@ def test_check_priorities():
     for bad, message in [([1, 1], "expected 3"), ([1, -1, 0], "non-negative"), (["a"], "numbers")]:
         with pytest.raises(ConfigError, match=message):
             check_priorities(bad)
+    # Finite as a Python float, 1e39 is inf in float32 (inf * 0 = NaN in q_sigma).
+    assert check_priorities([1e30, 0, 0]) == (1e30, 0.0, 0.0)
+    with pytest.raises(
+        ConfigError, match=r"must be at most 1e\+30 \(q_sigma is summed in float32\)"
+    ):
+        check_priorities([1e39, 0, 0])
 
 
 def test_modules_are_frozen_or_loaded_only_with_separate_trunks():

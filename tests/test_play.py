@@ -30,7 +30,7 @@ def test_headless_gives_a_clear_error(monkeypatch):
 
 
 def test_keys_change_priorities():
-    session = PlaySession(fake_run(), priorities=(1.0, 1.0, 1.0))
+    session = PlaySession(fake_run(), priorities=np.array([1.0, 1.0, 1.0]))  # any sequence
     for key in ["2", "down", "down", "3", "0", "1", "up"]:
         assert session.handle_key(key)
     np.testing.assert_allclose(session.priorities, [1.1, 0.8, 0.0])

@@ -75,6 +75,16 @@ def test_bad_inputs():
         policy.eval(obs, [1, -1, 0])
     with pytest.raises(ValueError, match="obs"):
         policy.act(obs, [1, 1, 1])
+    # A float image (say scaled to [0, 1]) is not cast to an almost black one.
+    for bad in (obs[None] / 255.0, np.full((1, 50, 50, 1), 256, np.int32)):
+        with pytest.raises(ValueError, match="obs: expected Cleaner's uint8 images"):
+            policy.act(bad, [1, 1, 1])
+    in_range = np.full((1, 50, 50, 1), 200, np.int64)
+    np.testing.assert_array_equal(
+        policy.act(in_range, [1, 1, 1]), policy.act(in_range.astype(np.uint8), [1, 1, 1])
+    )
+    with pytest.raises(ConfigError, match="must be at most 1e"):
+        policy.eval(obs, [1e39, 0, 0])  # inf in float32, and inf * 0 a NaN in q_sigma
     with pytest.raises(ConfigError, match="seed_index"):
         MODQNPolicy(PARAMS, CONFIG.network, seed_index=2)
     with pytest.raises(ConfigError, match="network_config"):

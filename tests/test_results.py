@@ -7,8 +7,9 @@ tests/test_cli.py.
 import numpy as np
 import pytest
 
-from modqn.config import PAPER_PRIORITY_SETS, ConfigError
+from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError, EnvConfig
 from modqn.results import (
+    evaluate_loaded,
     models_beating_random,
     print_against_random,
     print_summary,
@@ -80,3 +81,15 @@ def test_the_tables_print_each_cell(capsys):
     out = capsys.readouterr().out
     assert "ca -3.0, fc 3.0, rg 1.0, total 1.0" in " ".join(out.split())
     assert out.count("2 of 2") == 1 and out.count("1 of 2") == 2 and out.count("0 of 2") == 3
+
+
+def test_runs_of_other_environments_are_refused_before_any_evaluation():
+    # Each run plays in its own environment: pooled, they would not share the layouts.
+    class Unplayable:  # evaluating these params would fail: the check comes first
+        def __init__(self, path, config):
+            self.path, self.config, self.params = path, config, None
+
+    two_chargers = Config.smoke().replace(env=EnvConfig(min_chargers=2, max_chargers=2))
+    runs = [Unplayable("runs/a", Config.smoke()), Unplayable("runs/b", two_chargers)]
+    with pytest.raises(ConfigError, match=r"runs/b: its environment .* differs from runs/a's"):
+        evaluate_loaded(runs, [(1.0, 1.0, 1.0)])

@@ -91,12 +91,21 @@ def make_folder(path: Path, what: str) -> Path:
 
 
 def make_file_folder(path: Path, what: str) -> Path:
-    """Check that file `path` can be written before the work that makes it: not a folder, and
-    its folder created (`make_folder`). A ConfigError names `what` and the path."""
+    """Check that file `path` can be written before the work that makes it: not a folder, its
+    folder created (`make_folder`), and a file there can be opened for writing (one that was
+    not there is removed again). A ConfigError names `what` and the path."""
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{what}: {path} is a folder, not a file name")
     make_folder(path.parent, what)
+    existed = path.exists()
+    try:
+        with open(path, "ab"):  # appends nothing: an existing file is left as it is
+            pass
+    except OSError as error:
+        raise ConfigError(f"{what}: cannot write {path} ({error.strerror})") from error
+    if not existed:
+        path.unlink()
     return path
 
 

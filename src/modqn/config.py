@@ -73,8 +73,13 @@ def _require_finite(section: object, prefix: str, names: tuple[str, ...]) -> Non
         _require(math.isfinite(value), f"{prefix}.{name}", f"must be finite, got {value}")
 
 
+MAX_PRIORITY = 1e30
+"""The largest priority: q_sigma sums p_i d_i scale(q_i) in float32 (at most 3.4e38)."""
+
+
 def check_priorities(priorities, field_name: str = "priorities") -> tuple[float, ...]:
-    """Validate one priority vector: one finite, non-negative weight per objective."""
+    """Validate one priority vector: one finite, non-negative weight per objective, each at
+    most MAX_PRIORITY."""
     try:
         values = tuple(float(p) for p in priorities)
     except (TypeError, ValueError) as error:
@@ -86,6 +91,11 @@ def check_priorities(priorities, field_name: str = "priorities") -> tuple[float,
     )
     _require(all(math.isfinite(p) for p in values), field_name, f"must be finite, got {values}")
     _require(all(p >= 0 for p in values), field_name, f"must be non-negative, got {values}")
+    _require(
+        all(p <= MAX_PRIORITY for p in values),
+        field_name,
+        f"must be at most {MAX_PRIORITY:g} (q_sigma is summed in float32), got {values}",
+    )
     return values
 
 

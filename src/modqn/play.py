@@ -44,7 +44,9 @@ class PlaySession:
         self.env = cleaner()
         self.env_params = run.config.env.to_params()
         self.eval_seed = run.config.eval.seed
-        self.priorities = np.array(check_priorities(priorities or (1.0, 1.0, 1.0)))
+        self.priorities = np.array(
+            check_priorities((1.0, 1.0, 1.0) if priorities is None else priorities)
+        )
         self.selected, self.paused, self.episode = 0, False, episode - 1
         self._step = jax.jit(self.env.step)
         self._reset = jax.jit(self.env.reset)

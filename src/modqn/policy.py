@@ -86,6 +86,12 @@ class MODQNPolicy:
         obs = np.asarray(obs)
         if obs.ndim != 4 or obs.shape[1:] != (OBS_SIZE, OBS_SIZE, 1):
             raise ValueError(f"obs: expected [B, {OBS_SIZE}, {OBS_SIZE}, 1], got {obs.shape}")
+        if obs.dtype != np.uint8 and not (
+            np.issubdtype(obs.dtype, np.integer) and ((obs >= 0) & (obs <= 255)).all()
+        ):  # a float image in [0, 1] would be cast to an almost black one
+            raise ValueError(
+                f"obs: expected Cleaner's uint8 images (0 to 255), got {obs.dtype} values"
+            )
         w = np.asarray(w, dtype=np.float64)
         rows = w[None] if w.ndim == 1 else w
         if rows.ndim != 2 or rows.shape[0] not in (1, obs.shape[0]):

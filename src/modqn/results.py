@@ -38,13 +38,19 @@ def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[Ev
         raise ConfigError("runs: give at least one run folder")
     first = runs[0].config.eval
     episodes = episodes or first.episodes
-    results = []
-    for run in runs:
+    for run in runs:  # before any work
         if run.config.eval.seed != first.seed or run.config.eval.max_steps != first.max_steps:
             raise ConfigError(
                 f"{run.path}: its eval seed/max_steps differ from {runs[0].path}: the runs "
                 "would not play the same layouts"
             )
+        if run.config.env != runs[0].config.env:
+            raise ConfigError(
+                f"{run.path}: its environment ({run.config.env}) differs from {runs[0].path}'s "
+                f"({runs[0].config.env}): the runs would not play the same layouts"
+            )
+    results = []
+    for run in runs:
         results.append(
             evaluate(
                 [run.params],

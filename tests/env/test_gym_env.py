@@ -101,6 +101,9 @@ def test_spaces_and_reward_bounds():
     assert env.action_space == gymnasium.spaces.Discrete(3)
     assert env.spec.max_episode_steps == 2000
     assert inner.metadata["render_fps"] == 20
+    # rg's bound is the charge of one step: (1 - E) * charge_rate with E > 0.
+    faster = mo_gymnasium.make("cleaner-v0", charge_rate=1.0).unwrapped
+    np.testing.assert_array_equal(faster.reward_space.high, np.float32([0.0, 20.0, 1.0]))
     env.action_space.seed(0)
     env.reset(seed=0)
     for _ in range(50):
@@ -289,6 +292,12 @@ def test_parameter_overrides():
         ({"max_steps": 0}, "max_steps"),
         ({"energy_start": 1.5}, "energy_start"),  # E never exceeds 1
         ({"energy_start": 0.0}, "energy_start"),
+        ({"max_steps": 1.5}, "max_steps: must be an integer"),
+        ({"energy_step": float("nan")}, "energy_step: must be finite"),
+        ({"turn": float("inf")}, "turn: must be finite"),
+        ({"speed": -1.0}, "speed: must be non-negative"),
+        ({"charge_rate": 2.0}, "charge_rate: must be in"),
+        ({"free_point_half": 100.0}, "free_point_half"),  # the agent would start outside
     ],
 )
 def test_impossible_rules_name_the_field(overrides, field):

@@ -16,7 +16,7 @@ from gymnasium import spaces
 from jax import lax
 
 from modqn.env import Cleaner, EnvParams, EnvState, render_observation
-from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
+from modqn.env.constants import NUM_ACTIONS, NUM_DIRT, NUM_OBJECTIVES, OBS_SIZE
 from modqn.env.packing import pack, unpack
 from modqn.env.types import check_counts
 from modqn.env.viewer import compose_frame
@@ -107,9 +107,13 @@ def _observe(key: jax.Array, state: EnvState):
 _unpack = jax.jit(unpack)
 
 
-# Per-objective reward bounds (ca, fc, rg); cleaning counts the dirt items touched in one step.
-REWARD_LOW = np.array([-1.0, 0.0, -1.0], dtype=np.float32)
-REWARD_HIGH = np.array([0.0, 20.0, 0.1], dtype=np.float32)
+def reward_space(params: EnvParams) -> spaces.Box:
+    """One step's reward vector (ca, fc, rg): ca in {-1, 0}; fc the dirt items touched in the
+    step (at most all NUM_DIRT); rg -1 at low energy, else the energy charged, at most
+    `charge_rate` (of a missing 1)."""
+    low = np.array([-1.0, 0.0, -1.0], dtype=np.float32)
+    high = np.array([0.0, NUM_DIRT, max(params.charge_rate, 0.0)], dtype=np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
 
 
 class InvalidActionError(gym.error.InvalidAction, ValueError):
@@ -247,7 +251,7 @@ class CleanerEnv(gym.Env):
         self.render_size = int(render_size)
         self.observation_space = spaces.Box(0, 255, (OBS_SIZE, OBS_SIZE, 1), np.uint8)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
-        self.reward_space = spaces.Box(REWARD_LOW, REWARD_HIGH, dtype=np.float32)
+        self.reward_space = reward_space(self.params)
         self.decision_values: np.ndarray | None = None
         self.priorities: np.ndarray | None = None
         self._packed: jax.Array | None = None  # uint32: the PRNG key and the EnvState

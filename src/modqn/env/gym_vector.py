@@ -26,12 +26,11 @@ from modqn.env.cleaner import reset_slots
 from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
 from modqn.env.gym_env import (
     _ENV,
-    REWARD_HIGH,
-    REWARD_LOW,
     InvalidActionError,
     _facts,
     _jitted_for,
     no_render_mode,
+    reward_space,
     rules,
 )
 from modqn.env.types import EnvParams, check_counts
@@ -203,7 +202,7 @@ class CleanerVectorEnv(VectorEnv):
         self.single_action_space = spaces.Discrete(NUM_ACTIONS)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.reward_space = spaces.Box(REWARD_LOW, REWARD_HIGH, dtype=np.float32)
+        self.reward_space = reward_space(params)
         self._jitted = _jitted_for(params, _make_vector_jitted)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._rows = None  # (keys, states, obs) of every copy, on the device

@@ -96,3 +96,31 @@ def check_counts(params: EnvParams) -> None:
         raise ValueError(f"max_steps: must be positive, got {params.max_steps}")
     if not 0 < params.energy_start <= 1:
         raise ValueError(f"energy_start: must be in (0, 1], got {params.energy_start}")
+    _check_rules(params)
+
+
+def _check_rules(params: EnvParams) -> None:
+    """Raise a ValueError naming the field if a rule is not a number the world can use."""
+    import dataclasses
+    import math
+    import numbers
+
+    from modqn.env.constants import AGENT_RADIUS, FLOOR_HALF
+
+    for f in dataclasses.fields(params):
+        value = getattr(params, f.name)
+        if f.type == "int" and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
+            raise ValueError(f"{f.name}: must be an integer, got {value!r}")
+        if f.type == "float" and not math.isfinite(value):
+            raise ValueError(f"{f.name}: must be finite, got {value!r}")
+    for name in ("speed", "friction", "energy_step"):
+        if getattr(params, name) < 0:
+            raise ValueError(f"{name}: must be non-negative, got {getattr(params, name)}")
+    for name in ("charge_rate", "low_energy"):
+        if not 0 <= getattr(params, name) <= 1:
+            raise ValueError(f"{name}: must be in [0, 1], got {getattr(params, name)}")
+    if not 0 < params.free_point_half <= FLOOR_HALF - AGENT_RADIUS:
+        raise ValueError(
+            f"free_point_half: must be in (0, {FLOOR_HALF - AGENT_RADIUS}] (the agent's disc "
+            f"inside the floor), got {params.free_point_half}"
+        )
