@@ -175,12 +175,14 @@ def test_module_swap_takes_the_other_runs_module(reproduced):
             [reproduced / "dv"], episodes=2, json=True, swaps={"fc": reproduced / "nodv"}
         )
     assert out["variants"]["dv"][0]["priorities"] == [1.0, 1.0, 1.0]
+    assert out["swaps"] == {"fc": str(reproduced / "nodv")}  # the output says what played
     # The numbers are the explicitly swapped run's, not the run's own.
     sets = np.array(PAPER_PRIORITY_SETS)
     explicit = summarise(evaluate_loaded([swapped], sets, episodes=2)[0].returns[0], sets)
     assert out["variants"]["dv"] == explicit
     own = evaluate_runs([reproduced / "dv"], episodes=2, json=True)
     assert own["variants"]["dv"][0] != explicit[0]  # fc's module plays at (1, 1, 1)
+    assert own["swaps"] == {}
 
 
 def test_reproduce_refuses_bad_settings_before_any_work(tmp_path):

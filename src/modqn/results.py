@@ -177,7 +177,8 @@ def evaluate_runs(
     are counted against it. With `plot`, an image file, each variant's returns under each
     priority set are drawn there (`modqn.plots.priority_sets_figure`).
 
-    The dict: {"episodes", "eval_seed", "max_steps", "runs": [{path, variant, seeds}],
+    The dict: {"episodes", "eval_seed", "max_steps", "which", "swaps": {objective: folder},
+    "runs": [{path, variant, seeds}],
     "variants": {variant: [rows]}, "per_model": {variant: [M, P, O] mean returns}} with rows as
     in `summarise` (spread = std over the runs' seeds of that variant), and with `random`
     "random_policy": {ca, fc, rg, total}.
@@ -218,6 +219,7 @@ def evaluate_runs(
         "eval_seed": runs[0].config.eval.seed,
         "max_steps": runs[0].config.eval.max_steps,
         "which": which,
+        "swaps": {objective: str(folder) for objective, folder in (swaps or {}).items()},
         "runs": [{"path": str(r.path), "variant": r.variant, "seeds": list(r.seeds)} for r in runs],
         "variants": {v: summarise(returns, sets) for v, returns in variants.items()},
     }
