@@ -53,3 +53,34 @@ def test_a_few_frames_on_the_dummy_driver(monkeypatch):
     assert session.episode == 1 and int(session.state.time) == 2  # r before frame 3
     assert session.frame().shape == (300, 600, 3)
     assert any("(off)" in line for line in session.status_lines())
+
+
+def test_the_session_plays_the_evaluations_episode_under_unchanged_priorities():
+    import dataclasses
+
+    from modqn.evaluation import trace_episode
+
+    # A large mu makes the keys choose most actions: the session must draw the same ones.
+    config = CONFIG.replace(train=dataclasses.replace(CONFIG.train, mu_scale=100.0))
+    run = dataclasses.replace(fake_run(), config=config)
+    priorities = (1.0, 0.5, 0.2)
+    trace = trace_episode(
+        jax.tree.map(lambda x: x[0], run.params),
+        config.network,
+        priorities,
+        episode=0,
+        eval_seed=config.eval.seed,
+        max_steps=60,
+        use_decision_values=config.train.decision_values,
+        mu_scale=config.train.mu_scale,
+        env_params=config.env.to_params(),
+    )
+    session = PlaySession(run, priorities=priorities)
+    positions, dirt = [], []
+    for _ in range(len(trace.actions)):
+        positions.append(np.asarray(session.state.agent_pos))
+        dirt.append(np.asarray(session.state.dirt))
+        session.advance()
+    assert len(trace.actions) == 60 and len(set(trace.actions.tolist())) == 3
+    np.testing.assert_array_equal(np.stack(positions), np.asarray(trace.states.agent_pos))
+    np.testing.assert_array_equal(np.stack(dirt), np.asarray(trace.states.dirt))

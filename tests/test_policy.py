@@ -83,6 +83,9 @@ def test_bad_inputs():
     np.testing.assert_array_equal(
         policy.act(in_range, [1, 1, 1]), policy.act(in_range.astype(np.uint8), [1, 1, 1])
     )
+    two = np.zeros((2, 50, 50, 1), np.uint8)
+    with pytest.raises(ValueError, match=r"keys: expected \[2\] keys, got \(3,\)"):
+        policy.act(two, [1, 1, 1], keys=jax.random.split(jax.random.key(0), 3))
     with pytest.raises(ConfigError, match="must be at most 1e"):
         policy.eval(obs, [1e39, 0, 0])  # inf in float32, and inf * 0 a NaN in q_sigma
     with pytest.raises(ConfigError, match="seed_index"):

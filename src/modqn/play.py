@@ -2,7 +2,9 @@
 
 Keys: 1/2/3 select collision avoidance / cleaning / recharging; up/down change the selected
 priority by 0.1; 0 switches the selected module off (again: back to 1); r starts the next
-evaluation layout; space pauses; escape or q quits.
+evaluation layout; space pauses; escape or q quits. Each step draws the evaluation's keys, so
+until a priority changes the window plays the episode that `modqn evaluate` and `modqn render`
+play with the same priorities.
 """
 
 from __future__ import annotations
@@ -84,11 +86,13 @@ class PlaySession:
         """One greedy step under the current priorities (a new layout when the episode ends)."""
         if self.paused:
             return
-        key = jax.random.fold_in(self.step_root, int(self.state.time))
-        action = self.policy.eval(np.asarray(self.obs), self.priorities)
+        # The evaluation's keys of this step (mu, then the env's): under priorities left as
+        # they were, the episode is the one `modqn evaluate` and `modqn render` play.
+        mu_key, env_key = jax.random.split(jax.random.fold_in(self.step_root, int(self.state.time)))
+        action = self.policy.act(np.asarray(self.obs)[None], self.priorities, keys=mu_key[None])
         self.decision_values = self.policy.last_decision_values[0]
         self.obs, self.state, reward, terminated, truncated, _ = self._step(
-            key, self.state, action, self.env_params
+            env_key, self.state, int(action[0]), self.env_params
         )
         self.returns += np.asarray(reward)
         if bool(terminated) or bool(truncated):

@@ -81,8 +81,9 @@ class MODQNPolicy:
         self._key = jax.random.key(seed)
         self.last_decision_values: np.ndarray | None = None
 
-    def act(self, obs, w) -> np.ndarray:
-        """Greedy actions [B] for observations [B, 50, 50, 1] uint8 and weights [O] or [B, O]."""
+    def act(self, obs, w, keys: jax.Array | None = None) -> np.ndarray:
+        """Greedy actions [B] for observations [B, 50, 50, 1] uint8 and weights [O] or [B, O];
+        `keys` [B] draw the tie-breaking mu (default: from the policy's own key)."""
         obs = np.asarray(obs)
         if obs.ndim != 4 or obs.shape[1:] != (OBS_SIZE, OBS_SIZE, 1):
             raise ValueError(f"obs: expected [B, {OBS_SIZE}, {OBS_SIZE}, 1], got {obs.shape}")
@@ -100,8 +101,11 @@ class MODQNPolicy:
             )
         rows = np.array([check_priorities(r, "w") for r in rows])
         rows = np.broadcast_to(rows, (obs.shape[0], NUM_OBJECTIVES))
-        self._key, subkey = jax.random.split(self._key)
-        keys = jax.random.split(subkey, obs.shape[0])
+        if keys is None:
+            self._key, subkey = jax.random.split(self._key)
+            keys = jax.random.split(subkey, obs.shape[0])
+        elif jnp.shape(keys) != (obs.shape[0],):
+            raise ValueError(f"keys: expected [{obs.shape[0]}] keys, got {jnp.shape(keys)}")
         actions, d = _act(
             self.net,
             self.params,
