@@ -417,6 +417,11 @@ def load_modules(
             )
         if not isinstance(other.params, tuple):
             raise ConfigError(f"{flag} {objective}: {run_dir} uses a shared trunk (no modules)")
+        if len(other.seeds) not in (1, num_seeds):
+            raise ConfigError(
+                f"{flag} {objective}: {run_dir} has {len(other.seeds)} seeds, not {num_seeds} "
+                "(or 1, lent to every seed)"
+            )
         if objective in acting_on_decision_values and not other.config.train.learns_decision_values:
             warnings.warn(
                 f"{flag} {objective}={run_dir}: that run (MODQN) learned no decision values, "
@@ -427,10 +432,5 @@ def load_modules(
         module = other.params[OBJECTIVE_SHORT.index(objective)]
         if len(other.seeds) == 1 and num_seeds > 1:
             module = jax.tree.map(lambda x: jnp.repeat(x, num_seeds, axis=0), module)
-        elif len(other.seeds) != num_seeds:
-            raise ConfigError(
-                f"{flag} {objective}: {run_dir} has {len(other.seeds)} seeds, not {num_seeds} "
-                "(or 1, lent to every seed)"
-            )
         modules[OBJECTIVE_SHORT.index(objective)] = module
     return modules
