@@ -44,9 +44,9 @@ def _require_int32(section: object, prefix: str, exempt: tuple[str, ...] = ()) -
     """Every integer field of a config section but `exempt` fits the int32 it becomes in
     jitted code."""
     for f in dataclasses.fields(section):
-        value = getattr(section, f.name)
         if f.name in exempt:
             continue
+        value = getattr(section, f.name)
         if isinstance(value, int) and not isinstance(value, bool):
             _require(
                 abs(value) <= INT32_MAX,

@@ -38,10 +38,9 @@ def _open_lock(folder: Path):
 
 def check_not_in_use(folder: Path) -> None:
     """Raise RunError if a process holds `folder`'s lock (before anything would touch it)."""
-    if fcntl is None or not (Path(folder) / LOCK_NAME).is_file():
-        return
-    with hold_run(folder):
-        pass
+    if (Path(folder) / LOCK_NAME).is_file():  # (hold_run would create it)
+        with hold_run(folder):
+            pass
 
 
 @contextlib.contextmanager

@@ -18,7 +18,7 @@ from jax import lax
 from modqn.env import Cleaner, EnvParams, EnvState, render_observation
 from modqn.env.constants import NUM_ACTIONS, NUM_DIRT, NUM_OBJECTIVES, OBS_SIZE
 from modqn.env.packing import pack, unpack
-from modqn.env.types import check_counts
+from modqn.env.types import check_rules
 from modqn.env.viewer import compose_frame
 
 _ENV = Cleaner()
@@ -110,9 +110,9 @@ _unpack = jax.jit(unpack)
 def reward_space(params: EnvParams) -> spaces.Box:
     """One step's reward vector (ca, fc, rg): ca in {-1, 0}; fc the dirt items touched in the
     step (at most all NUM_DIRT); rg -1 at low energy, else the energy charged, at most
-    `charge_rate` (of a missing 1)."""
+    `charge_rate` (of a missing 1; `check_rules` keeps it in [0, 1])."""
     low = np.array([-1.0, 0.0, -1.0], dtype=np.float32)
-    high = np.array([0.0, NUM_DIRT, max(params.charge_rate, 0.0)], dtype=np.float32)
+    high = np.array([0.0, NUM_DIRT, params.charge_rate], dtype=np.float32)
     return spaces.Box(low, high, dtype=np.float32)
 
 
@@ -245,7 +245,7 @@ class CleanerEnv(gym.Env):
         if render_mode == "human":
             _check_display()
         self.params = rules(params, param_overrides)
-        check_counts(self.params)
+        check_rules(self.params)
         self._jitted = _jitted_for(self.params)
         self.render_mode = render_mode
         self.render_size = int(render_size)

@@ -33,7 +33,7 @@ from modqn.env.gym_env import (
     reward_space,
     rules,
 )
-from modqn.env.types import EnvParams, check_counts
+from modqn.env.types import EnvParams, check_rules
 from modqn.env.viewer import compose_frame
 from modqn.tree import update_rows, where_leading
 
@@ -191,7 +191,7 @@ class CleanerVectorEnv(VectorEnv):
                     f"max_episode_steps: must be positive (or -1 for none), got {max_episode_steps}"
                 )
             params = params.replace(max_steps=min(params.max_steps, int(max_episode_steps)))
-        check_counts(params)
+        check_rules(params)
         self.params = params
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode

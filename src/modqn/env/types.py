@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import numbers
+
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+from modqn.env.constants import (
+    AGENT_RADIUS,
+    FLOOR_HALF,
+    MAX_CHARGERS,
+    MAX_OBSTACLES,
+    WALL_THICKNESS,
+)
 
 
 @struct.dataclass
@@ -69,8 +81,6 @@ class EnvState:
 
 def border_walls() -> jax.Array:
     """The four 1-unit-thick walls just outside the floor, as (cx, cy, hx, hy) rows."""
-    from modqn.env.constants import FLOOR_HALF, WALL_THICKNESS
-
     c = FLOOR_HALF + WALL_THICKNESS / 2
     h = WALL_THICKNESS / 2
     span = FLOOR_HALF + WALL_THICKNESS
@@ -80,12 +90,11 @@ def border_walls() -> jax.Array:
     )
 
 
-def check_counts(params: EnvParams) -> None:
-    """Raise a ValueError naming the fields if an obstacle or charger count range cannot be
-    drawn as `EnvParams` says (layouts have MAX_OBSTACLES and MAX_CHARGERS slots; a larger
-    maximum would silently pile its excess probability onto the largest count)."""
-    from modqn.env.constants import MAX_CHARGERS, MAX_OBSTACLES
-
+def check_rules(params: EnvParams) -> None:
+    """Raise a ValueError naming the field if a rule is not one the world can use: a count
+    range that cannot be drawn as `EnvParams` says (layouts have MAX_OBSTACLES and
+    MAX_CHARGERS slots; a larger maximum would silently pile its excess probability onto the
+    largest count), a non-integer count, a non-finite number or one outside its range."""
     for name, cap in (("obstacles", MAX_OBSTACLES), ("chargers", MAX_CHARGERS)):
         low, high = getattr(params, f"min_{name}"), getattr(params, f"max_{name}")
         if not 0 <= low <= high <= cap:
@@ -96,17 +105,6 @@ def check_counts(params: EnvParams) -> None:
         raise ValueError(f"max_steps: must be positive, got {params.max_steps}")
     if not 0 < params.energy_start <= 1:
         raise ValueError(f"energy_start: must be in (0, 1], got {params.energy_start}")
-    _check_rules(params)
-
-
-def _check_rules(params: EnvParams) -> None:
-    """Raise a ValueError naming the field if a rule is not a number the world can use."""
-    import dataclasses
-    import math
-    import numbers
-
-    from modqn.env.constants import AGENT_RADIUS, FLOOR_HALF
-
     for f in dataclasses.fields(params):
         value = getattr(params, f.name)
         if f.type == "int" and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
