@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import jax
@@ -35,8 +36,9 @@ def clip_by_tensor_norm(max_norm: float) -> optax.GradientTransformation:
         del params
 
         def clip(g: jax.Array) -> jax.Array:
-            norm = jnp.sqrt(jnp.sum(jnp.square(g)))
-            return jnp.where(norm > max_norm, g * (max_norm / norm), g)
+            if math.isinf(max_norm):  # (inf / inf would make NaN of every gradient)
+                return g
+            return g * (max_norm / jnp.maximum(jnp.sqrt(jnp.sum(jnp.square(g))), max_norm))
 
         return jax.tree.map(clip, updates), state
 
