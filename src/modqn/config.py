@@ -8,23 +8,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from modqn.env.constants import NUM_OBJECTIVES, OBJECTIVE_SHORT
-
-# The paper's ten evaluation priority sets (p_ca, p_fc, p_rg); the first is the baseline.
-PAPER_PRIORITY_SETS: tuple[tuple[float, float, float], ...] = (
-    (1.0, 1.0, 1.0),
-    (1.0, 0.0, 0.0),
-    (0.0, 1.0, 0.0),
-    (0.0, 0.0, 1.0),
-    (0.5, 0.3, 0.2),
-    (0.5, 0.2, 0.3),
-    (0.2, 0.5, 0.3),
-    (0.3, 0.5, 0.2),
-    (0.2, 0.3, 0.5),
-    (0.3, 0.2, 0.5),
-)
-
-
 class ConfigError(ValueError):
     """A configuration value is invalid; the message names the field."""
 
@@ -77,18 +60,23 @@ MAX_PRIORITY = 1e30
 """The largest priority: q_sigma sums p_i d_i scale(q_i) in float32 (at most 3.4e38)."""
 
 
-def check_priorities(priorities, field_name: str = "priorities") -> tuple[float, ...]:
-    """Validate one priority vector: one finite, non-negative weight per objective, each at
-    most MAX_PRIORITY."""
+def check_priorities(
+    priorities, field_name: str = "priorities", objectives: tuple[str, ...] | None = None
+) -> tuple[float, ...]:
+    """Validate one priority vector: one finite, non-negative weight per objective (of the
+    environment's `objectives`, when given), each at most MAX_PRIORITY."""
     try:
         values = tuple(float(p) for p in priorities)
     except (TypeError, ValueError) as error:
         raise ConfigError(f"{field_name}: expected numbers, got {priorities!r}") from error
-    _require(
-        len(values) == NUM_OBJECTIVES,
-        field_name,
-        f"expected {NUM_OBJECTIVES} weights (ca, fc, rg), got {len(values)}: {values}",
-    )
+    _require(len(values) > 0, field_name, "expected one weight per objective, got none")
+    if objectives is not None:
+        _require(
+            len(values) == len(objectives),
+            field_name,
+            f"expected {len(objectives)} weights ({', '.join(objectives)}), got "
+            f"{len(values)}: {values}",
+        )
     _require(all(math.isfinite(p) for p in values), field_name, f"must be finite, got {values}")
     _require(all(p >= 0 for p in values), field_name, f"must be non-negative, got {values}")
     _require(
@@ -103,21 +91,28 @@ def _not_a_string(items, field_name: str, what: str) -> None:
     _require(not isinstance(items, str), field_name, f"expected a list of {what}, got {items!r}")
 
 
-def check_objectives(names, field_name: str) -> tuple[str, ...]:
-    """Validate objective names (ca, fc, rg), each at most once; returned in objective order."""
+def check_objectives(
+    names, field_name: str, objectives: tuple[str, ...] | None = None
+) -> tuple[str, ...]:
+    """Validate objective names, each at most once; with the environment's `objectives`, each
+    one of them, returned in objective order."""
     _not_a_string(names, field_name, "objectives")
-    names = tuple(names)
+    names = tuple(str(n) for n in names)
+    _require(len(set(names)) == len(names), field_name, f"an objective is repeated: {names}")
+    if objectives is None:
+        return names
     for name in names:
         _require(
-            name in OBJECTIVE_SHORT,
+            name in objectives,
             field_name,
-            f"unknown objective {name!r}, use {', '.join(OBJECTIVE_SHORT)}",
+            f"unknown objective {name!r}, use {', '.join(objectives)}",
         )
-    _require(len(set(names)) == len(names), field_name, f"an objective is repeated: {names}")
-    return tuple(sorted(names, key=OBJECTIVE_SHORT.index))
+    return tuple(sorted(names, key=objectives.index))
 
 
-def parse_module_sources(items, field_name: str) -> dict[str, str]:
+def parse_module_sources(
+    items, field_name: str, objectives: tuple[str, ...] | None = None
+) -> dict[str, str]:
     """('fc=runs/other', ...) -> {'fc': 'runs/other'}: one run folder per objective module."""
     _not_a_string(items, field_name, "OBJECTIVE=RUN_DIR items")
     sources = {}
@@ -125,39 +120,39 @@ def parse_module_sources(items, field_name: str) -> dict[str, str]:
         objective, sep, path = str(item).partition("=")
         objective, path = objective.strip(), path.strip()
         _require(bool(sep and path), field_name, f"expected OBJECTIVE=RUN_DIR, got {item!r}")
-        check_objectives([*sources, objective], field_name)
+        check_objectives([*sources, objective], field_name, objectives)
         sources[objective] = path
     return sources
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Rules of the Cleaner environment that a run may change."""
+    """The environment of a run: its id, and the rules a run may change."""
 
-    max_steps: int = 2000
-    """Episode truncation length."""
+    id: str = "cleaner-v0"
+    """Environment id: a JAX environment (cleaner-v0, corridor-v0, grid-v0, or
+    package.module:factory) trains in the jitted loop, any Gymnasium id in the host loop."""
+    max_steps: int | None = None
+    """Episode truncation length (None: the environment's own; Cleaner's is 2000)."""
     min_chargers: int = 1
-    """Fewest chargers per layout."""
+    """Cleaner: fewest chargers per layout."""
     max_chargers: int = 2
-    """Most chargers per layout (the reference's 2; the paper's text says 3)."""
+    """Cleaner: most chargers per layout (the reference's 2; the paper's text says 3)."""
 
     def __post_init__(self) -> None:
         _require_int32(self, "env")
-        _require(self.max_steps > 0, "env.max_steps", f"must be positive, got {self.max_steps}")
+        _require(
+            isinstance(self.id, str) and bool(self.id), "env.id", f"got {self.id!r}"
+        )
+        _require(
+            self.max_steps is None or self.max_steps > 0,
+            "env.max_steps",
+            f"must be positive, got {self.max_steps}",
+        )
         _require(
             1 <= self.min_chargers <= self.max_chargers <= 3,
             "env.min_chargers/max_chargers",
             f"need 1 <= min <= max <= 3, got {self.min_chargers}..{self.max_chargers}",
-        )
-
-    def to_params(self):
-        """The environment's EnvParams for these rules."""
-        from modqn.env.types import EnvParams
-
-        return EnvParams(
-            max_steps=self.max_steps,
-            min_chargers=self.min_chargers,
-            max_chargers=self.max_chargers,
         )
 
 
@@ -173,6 +168,8 @@ class NetworkConfig:
     energy; a border of 1 (52x52 in, maps 12, 5, 3, 576 features) lets it see every pixel."""
     hidden: int = 128
     """Units of the hidden layer of each dueling stream."""
+    mlp: tuple[int, ...] = (64, 64)
+    """Hidden layers of the torso for vector observations (images use the convolutions)."""
     trunk: Literal["separate", "shared"] = "separate"
     """'separate': one convolutional stack per objective (the paper); 'shared': one for all."""
     layout: Literal["auto", "unrolled", "stacked", "fused"] = "auto"
@@ -190,6 +187,12 @@ class NetworkConfig:
         _require_int32(self, "network")
         _require(self.padding in ("SAME", "VALID"), "network.padding", f"got {self.padding!r}")
         _require(self.hidden > 0, "network.hidden", f"must be positive, got {self.hidden}")
+        object.__setattr__(self, "mlp", tuple(self.mlp))
+        _require(
+            all(isinstance(n, int) and n > 0 for n in self.mlp),
+            "network.mlp",
+            f"must be positive layer sizes, got {self.mlp}",
+        )
         _require(
             isinstance(self.border, int) and not isinstance(self.border, bool) and self.border >= 0,
             "network.border",
@@ -262,14 +265,14 @@ class TrainConfig:
     networks learn from their Q losses alone; 'always': MODQN's decision-value heads and
     scalings learn as MODQN-DV's do and only the acting differs (runs written before this
     field existed trained that way)."""
-    priorities: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """Priorities p_i used while training (the paper: all 1)."""
+    priorities: tuple[float, ...] = ()
+    """Priorities p_i used while training, one per objective (empty: all 1, as the paper)."""
     mu_scale: float = 0.01
     """Scale of the tie-breaking random vector mu in q_sigma."""
     init_modules: tuple[str, ...] = ()
     """OBJECTIVE=RUN_DIR: start that objective's module from another run's best checkpoint."""
     frozen: tuple[str, ...] = ()
-    """Objectives (ca, fc, rg) whose modules do not learn: they act as initialised or loaded."""
+    """Objectives (by short name) whose modules do not learn: they act as loaded."""
     seed_layout: Literal["auto", "vmap", "map"] = "auto"
     """How the seeds of one run share a program: 'vmap' batches them (wide kernels: GPUs);
     'map' runs them one after another in a `lax.map` (a seed then trains bit for bit as it
@@ -358,17 +361,20 @@ class TrainConfig:
             "train.total_steps",
             f"{self.total_steps} must be a multiple of train.chunk_steps {self.chunk_steps}",
         )
-        object.__setattr__(
-            self, "priorities", check_priorities(self.priorities, "train.priorities")
-        )
+        if self.priorities:
+            object.__setattr__(
+                self, "priorities", check_priorities(self.priorities, "train.priorities")
+            )
+        object.__setattr__(self, "priorities", tuple(self.priorities))
         object.__setattr__(self, "frozen", check_objectives(self.frozen, "train.frozen"))
         parse_module_sources(self.init_modules, "train.init_modules")
         object.__setattr__(self, "init_modules", tuple(self.init_modules))
-        _require(
-            len(self.frozen) < NUM_OBJECTIVES,
-            "train.frozen",
-            f"every module is frozen ({self.frozen}): nothing would learn",
-        )
+
+    def priorities_for(self, objectives: tuple[str, ...]) -> tuple[float, ...]:
+        """The training priorities of an environment with these objectives (all 1 if unset)."""
+        if not self.priorities:
+            return (1.0,) * len(objectives)
+        return check_priorities(self.priorities, "train.priorities", objectives)
 
 
 @dataclass(frozen=True)
@@ -410,6 +416,19 @@ class Config:
                 f"train.{name}",
                 "modules are independent networks only with network.trunk='separate'",
             )
+
+    def check_for(self, spec) -> None:
+        """Refuse what this config says about objectives that the environment `spec` (an
+        `modqn.envs.EnvSpec`) does not have, naming the field and the env's objectives."""
+        objectives = spec.objectives
+        self.train.priorities_for(objectives)
+        frozen = check_objectives(self.train.frozen, "train.frozen", objectives)
+        parse_module_sources(self.train.init_modules, "train.init_modules", objectives)
+        _require(
+            len(frozen) < len(objectives),
+            "train.frozen",
+            f"every module of {spec.id} is frozen ({', '.join(frozen)}): nothing would learn",
+        )
 
     @staticmethod
     def paper() -> Config:

@@ -10,8 +10,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from modqn.config import Config
-from modqn.env.constants import OBJECTIVE_SHORT
+from modqn.config import Config, check_objectives
 from modqn.losses import modqn_loss
 from modqn.networks import Network, Params
 from modqn.replay import Transition
@@ -45,12 +44,15 @@ def clip_by_tensor_norm(max_norm: float) -> optax.GradientTransformation:
     return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
 
 
-def frozen_modules(config: Config) -> frozenset[int]:
+def frozen_modules(config: Config, objectives: tuple[str, ...]) -> frozenset[int]:
     """Indices of the objective modules that `train.frozen` keeps fixed."""
-    return frozenset(OBJECTIVE_SHORT.index(name) for name in config.train.frozen)
+    return frozenset(
+        objectives.index(name)
+        for name in check_objectives(config.train.frozen, "train.frozen", objectives)
+    )
 
 
-def make_optimizer(config: Config) -> optax.GradientTransformation:
+def make_optimizer(config: Config, objectives: tuple[str, ...]) -> optax.GradientTransformation:
     """Adam (learning_rate, adam_eps) after clipping the gradients (max_grad_norm, per tensor
     or global as grad_clip says; 0 disables, and so does inf). The modules of `train.frozen`
     get no update and no optimiser state (the global clip then measures the learning modules
@@ -63,7 +65,7 @@ def make_optimizer(config: Config) -> optax.GradientTransformation:
         learn = optax.chain(optax.clip_by_global_norm(train.max_grad_norm), adam)
     else:
         learn = optax.chain(clip_by_tensor_norm(train.max_grad_norm), adam)
-    frozen = frozen_modules(config)
+    frozen = frozen_modules(config, objectives)
     if not frozen:
         return learn
 
@@ -80,7 +82,9 @@ def init_learner(config: Config, network: Network, key: jax.Array) -> LearnerSta
     """Fresh online parameters, a copy as the target, and a fresh optimiser state."""
     params = network.init(key)
     return LearnerState(
-        params=params, target_params=params, opt_state=make_optimizer(config).init(params)
+        params=params,
+        target_params=params,
+        opt_state=make_optimizer(config, network.objectives).init(params),
     )
 
 
@@ -98,8 +102,8 @@ def make_update(
     This is how a new objective joins a trained agent without retraining the others (the
     paper's conclusions, benefit 3): load the trained modules, freeze them, train the new one.
     """
-    optimizer = make_optimizer(config)
-    frozen = frozen_modules(config)
+    optimizer = make_optimizer(config, network.objectives)
+    frozen = frozen_modules(config, network.objectives)
 
     def without_frozen_gradients(params: Params) -> Params:
         if not frozen:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from modqn.config import NetworkConfig
 from modqn.conv import KernelConv, conv2d, layer_conv
-from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
+from modqn.envs.protocol import EnvSpec
 from modqn.scalarization import scaled_decision_value
 
 Params = Any
@@ -46,9 +46,9 @@ class NetworkOutput(NamedTuple):
 
 
 class Torso(nn.Module):
-    """Three convolutions with ReLU, no pooling, flattened: [B, S, S, 1] in [0, 1] -> [B, F].
+    """Three convolutions with ReLU, no pooling, flattened: [B, H, W, C] in [0, 1] -> [B, F].
 
-    S = 50 + 2 x border (`Network.network_input`)."""
+    H and W include the border (`Network.network_input`)."""
 
     padding: str
     conv: str  # "flax" | "im2col" | "lax" | "mixed"
@@ -69,6 +69,25 @@ class Torso(nn.Module):
             else:
                 x = nn.relu(KernelConv(**kwargs, kernel=kernel)(x))
         return x.reshape(x.shape[0], -1)
+
+
+class MlpTorso(nn.Module):
+    """The torso for vector observations: dense layers with ReLU, [B, F_in] -> [B, F]."""
+
+    sizes: tuple[int, ...]
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for index, size in enumerate(self.sizes):
+            x = nn.relu(nn.Dense(size, name=f"dense{index}")(x))
+        return x
+
+
+def make_torso(network_config: NetworkConfig, image: bool, conv: str) -> nn.Module:
+    """The convolutional stack for images, the MLP for vectors (`EnvSpec.is_image`)."""
+    if image:
+        return Torso(network_config.padding, conv)
+    return MlpTorso(network_config.mlp)
 
 
 def dueling_q(value: jax.Array, advantage: jax.Array) -> jax.Array:
@@ -98,14 +117,13 @@ class DuelingHead(nn.Module):
 class ObjectiveNetwork(nn.Module):
     """One objective's DQN: torso then dueling head."""
 
-    padding: str
-    conv: str
+    torso: nn.Module
     hidden: int
     num_actions: int
 
     @nn.compact
     def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-        features = Torso(self.padding, self.conv, name="torso")(x)
+        features = self.torso(x)
         return DuelingHead(self.hidden, self.num_actions, name="head")(features)
 
 
@@ -210,27 +228,38 @@ class Network:
     num_actions: int
     layout: str  # resolved: "unrolled" | "stacked" | "fused"
     conv: str  # resolved: "flax" | "im2col" | "lax" | "mixed"
+    observation_shape: tuple[int, ...]
+    observation_dtype: str  # "uint8" images (scaled to [0, 1]) or "float32"
+    objectives: tuple[str, ...]  # short names, one module each
+
+    @property
+    def is_image(self) -> bool:
+        return len(self.observation_shape) == 3
 
     def _objective_module(self) -> ObjectiveNetwork:
-        return ObjectiveNetwork(
-            self.config.padding, self.conv, self.config.hidden, self.num_actions
-        )
+        return ObjectiveNetwork(self._torso(), self.config.hidden, self.num_actions)
 
-    def _torso(self) -> Torso:
-        return Torso(self.config.padding, self.conv)
+    def _torso(self) -> nn.Module:
+        return make_torso(self.config, self.is_image, self.conv)
 
     def _head(self) -> DuelingHead:
         return DuelingHead(self.config.hidden, self.num_actions)
 
     def network_input(self, obs: jax.Array) -> jax.Array:
-        """uint8 observations [B, 50, 50, 1] -> float32 in [0, 1], with `border` zeros around."""
-        x = obs.astype(jnp.float32) / 255.0
-        border = self.config.border
+        """Observations [B, *observation_shape] -> float32: uint8 images scaled to [0, 1] with
+        `border` zeros around them, float observations as they are."""
+        if self.observation_dtype == "uint8":
+            x = obs.astype(jnp.float32) / 255.0
+        else:
+            x = obs.astype(jnp.float32)
+        border = self.config.border if self.is_image else 0
         return jnp.pad(x, ((0, 0), (border, border), (border, border), (0, 0))) if border else x
 
     def init(self, key: jax.Array) -> Params:
         """Fresh parameters; the same key gives the same parameters for every layout and conv."""
-        dummy = self.network_input(jnp.zeros((1, OBS_SIZE, OBS_SIZE, 1), jnp.uint8))
+        dummy = self.network_input(
+            jnp.zeros((1, *self.observation_shape), jnp.dtype(self.observation_dtype))
+        )
         keys = jax.random.split(key, self.num_objectives + 1)
         if self.config.trunk == "separate":
             module = self._objective_module()
@@ -251,7 +280,7 @@ class Network:
     def apply(
         self, params: Params, obs: jax.Array, objectives: Sequence[int] | None = None
     ) -> NetworkOutput:
-        """obs uint8 [B, 50, 50, 1] -> NetworkOutput with one row per objective in `objectives`.
+        """obs [B, *observation_shape] -> NetworkOutput with one row per objective in `objectives`.
 
         `objectives` (static) selects which objective networks run, default all, in that order.
         """
@@ -268,7 +297,7 @@ class Network:
         The "fused" layout runs all of them in one pass (one first convolution for every
         network of every set); the other layouts apply each set in turn.
         """
-        chex.assert_rank(obs, 4)
+        chex.assert_rank(obs, 1 + len(self.observation_shape))
         objectives = tuple(range(self.num_objectives)) if objectives is None else tuple(objectives)
         x = self.network_input(obs)
         if self.config.trunk == "separate" and self.layout == "fused":
@@ -325,26 +354,37 @@ class Network:
 
 
 def make_network(
-    network_config: NetworkConfig,
-    num_objectives: int = NUM_OBJECTIVES,
-    num_actions: int = NUM_ACTIONS,
-    backend: str | None = None,
+    network_config: NetworkConfig, spec: EnvSpec, backend: str | None = None
 ) -> Network:
-    """The objective networks for `network_config`; "auto" layout and conv resolve per backend."""
+    """The objective networks of an environment (`spec`: observation shape and dtype, actions,
+    objectives); "auto" layout and conv resolve per backend. Vector observations get the MLP
+    torso, and the fused layout (which fuses first convolutions) falls back to unrolled."""
     backend = backend or jax.default_backend()
     layout = network_config.layout
     if layout == "auto":
         layout = _AUTO_LAYOUT.get(backend, "unrolled")
+    if layout == "fused" and not spec.is_image:
+        layout = "unrolled"
     conv = network_config.conv
     if conv == "auto":
         key = (backend, network_config.padding, network_config.border > 0)
         conv = _AUTO_CONV.get(key, "flax")
-    return Network(network_config, num_objectives, num_actions, layout, conv)
+    return Network(
+        network_config,
+        spec.num_objectives,
+        spec.num_actions,
+        layout,
+        conv,
+        spec.observation_shape,
+        spec.observation_dtype,
+        spec.objectives,
+    )
 
 
-def feature_map_sizes(padding: str, border: int = 0) -> tuple[int, ...]:
-    """Spatial size after each convolution: SAME 13, 7, 7; VALID 11, 4, 2 (border 1: 12, 5, 3)."""
-    size, sizes = OBS_SIZE + 2 * border, []
+def feature_map_sizes(padding: str, border: int = 0, size: int = 50) -> tuple[int, ...]:
+    """Spatial size after each convolution of a size x size view (Cleaner's 50 by default):
+    SAME 13, 7, 7; VALID 11, 4, 2 (border 1: 12, 5, 3)."""
+    size, sizes = size + 2 * border, []
     for _, kernel, stride in CONV_LAYERS:
         size = -(-size // stride) if padding == "SAME" else (size - kernel) // stride + 1
         sizes.append(size)
@@ -357,7 +397,7 @@ def num_features(padding: str, border: int = 0) -> int:
 
 
 def layer_flops(
-    network_config: NetworkConfig, num_actions: int = NUM_ACTIONS
+    network_config: NetworkConfig, num_actions: int = 3
 ) -> tuple[tuple[float, ...], float]:
     """Forward FLOPs (2 per multiply-add) per observation: each convolution's, and one
     dueling head's (two hidden layers, then the V, D and A outputs)."""
@@ -373,7 +413,7 @@ def layer_flops(
     return tuple(convs), head
 
 
-def count_flops(network_config: NetworkConfig, num_actions: int = NUM_ACTIONS) -> float:
+def count_flops(network_config: NetworkConfig, num_actions: int = 3) -> float:
     """Forward FLOPs (2 per multiply-add) per observation for one objective's network.
 
     About 9.1 MFLOP with SAME padding and 2.0 MFLOP with VALID (3.2 with a border of 1;
@@ -386,8 +426,8 @@ def count_flops(network_config: NetworkConfig, num_actions: int = NUM_ACTIONS) -
 def count_update_flops(
     network_config: NetworkConfig,
     batch_size: int,
-    num_objectives: int = NUM_OBJECTIVES,
-    num_actions: int = NUM_ACTIONS,
+    num_objectives: int = 3,
+    num_actions: int = 3,
 ) -> float:
     """FLOPs of the matrix products of one gradient update (`modqn.learner.make_update`),
     from the layer shapes: per observation, the online networks' forward on s (F, every

@@ -8,7 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from modqn.config import PAPER_PRIORITY_SETS
+# The paper's ten evaluation priority sets (p_ca, p_fc, p_rg); the first is the baseline.
+PAPER_PRIORITY_SETS: tuple[tuple[float, float, float], ...] = (
+    (1.0, 1.0, 1.0),
+    (1.0, 0.0, 0.0),
+    (0.0, 1.0, 0.0),
+    (0.0, 0.0, 1.0),
+    (0.5, 0.3, 0.2),
+    (0.5, 0.2, 0.3),
+    (0.2, 0.5, 0.3),
+    (0.3, 0.5, 0.2),
+    (0.2, 0.3, 0.5),
+    (0.3, 0.2, 0.5),
+)
 
 COLUMNS = ("ca", "fc", "rg", "total")
 

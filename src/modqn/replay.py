@@ -1,7 +1,7 @@
 """Jittable circular replay memory shared by all objectives (section "MODQN-DV implementation").
 
-Each slot holds obs_tm1 and obs_t explicitly. That doubles observation memory (10,000 slots x
-2 x 2,500 bytes = 50 MB per seed) but is correct without bookkeeping at episode ends and with
+Each slot holds obs_tm1 and obs_t explicitly, in the environment's observation dtype. That
+doubles observation memory (for Cleaner, 10,000 slots x 2 x 2,500 bytes = 50 MB per seed) but is correct without bookkeeping at episode ends and with
 several environments writing interleaved; storing next observations by index would need
 per-env rings and care at resets, which is not worth 25 MB per seed.
 Rewards are stored plain, one per objective: the coupled reward of the Q losses and the
@@ -19,11 +19,11 @@ from flax import struct
 class Transition:
     """One transition (or, with a leading axis, several from parallel environments)."""
 
-    obs_tm1: jax.Array  # uint8 [..., H, W, C]
+    obs_tm1: jax.Array  # [..., *observation_shape] in the env's observation dtype
     action: jax.Array  # int32 [...] the executed combined action
     reward: jax.Array  # float32 [..., O] plain per-objective rewards
     terminated: jax.Array  # bool [...] true termination (not truncation): no bootstrap
-    obs_t: jax.Array  # uint8 [..., H, W, C]
+    obs_t: jax.Array  # [..., *observation_shape]
 
 
 @struct.dataclass
@@ -39,14 +39,16 @@ class ReplayBuffer:
         return self.data.action.shape[0]
 
 
-def init(capacity: int, obs_shape: tuple[int, ...], num_objectives: int) -> ReplayBuffer:
-    """An empty memory of `capacity` transitions."""
+def init(
+    capacity: int, obs_shape: tuple[int, ...], num_objectives: int, obs_dtype="uint8"
+) -> ReplayBuffer:
+    """An empty memory of `capacity` transitions of observations `obs_shape` in `obs_dtype`."""
     data = Transition(
-        obs_tm1=jnp.zeros((capacity, *obs_shape), jnp.uint8),
+        obs_tm1=jnp.zeros((capacity, *obs_shape), obs_dtype),
         action=jnp.zeros((capacity,), jnp.int32),
         reward=jnp.zeros((capacity, num_objectives), jnp.float32),
         terminated=jnp.zeros((capacity,), jnp.bool_),
-        obs_t=jnp.zeros((capacity, *obs_shape), jnp.uint8),
+        obs_t=jnp.zeros((capacity, *obs_shape), obs_dtype),
     )
     return ReplayBuffer(data=data, position=jnp.int32(0), size=jnp.int32(0))
 
@@ -58,6 +60,11 @@ def add(buffer: ReplayBuffer, transition: Transition) -> ReplayBuffer:
     if not batched:
         transition = jax.tree.map(lambda x: x[None], transition)
     count = transition.action.shape[0]
+    if transition.reward.shape[1:] != buffer.data.reward.shape[1:]:
+        raise ValueError(
+            f"rewards of shape {transition.reward.shape[1:]} for a memory of "
+            f"{buffer.data.reward.shape[1]} objectives"
+        )
     if count > buffer.capacity:
         raise ValueError(f"batch of {count} transitions exceeds capacity {buffer.capacity}")
     index = (buffer.position + jnp.arange(count)) % buffer.capacity

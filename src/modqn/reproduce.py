@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError, check_count
+from modqn.config import Config, ConfigError, check_count
+from modqn.paper_results import PAPER_PRIORITY_SETS
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.paper_results import paper_priority_sets, paper_sums
 from modqn.parallel import Job, Parallel, choose_core_groups, train_in_processes

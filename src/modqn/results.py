@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.config import PAPER_PRIORITY_SETS, ConfigError, check_count, check_priorities
+from modqn.config import ConfigError, check_count, check_priorities
+from modqn.paper_results import PAPER_PRIORITY_SETS
 from modqn.env.constants import OBJECTIVE_SHORT
 from modqn.evaluation import EvalResult, evaluate
 

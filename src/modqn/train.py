@@ -1,4 +1,4 @@
-"""The MODQN(-DV) training loop: `make_train(config) -> train(key)`, jitted, over seeds.
+"""The MODQN(-DV) training loop: `make_train(config, env) -> train(key)`, jitted, over seeds.
 
 The loop is the paper's algorithm (section "Learning"): act with the scalarised, decision-value
 and priority-weighted Q-vector, store the transition with every objective's reward, and every
@@ -9,12 +9,16 @@ Schedules are driven by the global environment step `t`, which is passed in from
 per-seed computation (never carried per seed), so that vmapping over seeds keeps `lax.cond`
 a real branch instead of computing both sides. `over_seeds` runs several seeds in one program,
 vmapped or one after another (`train.seed_layout`).
+
+The loop knows the environment protocol only (`modqn.envs.protocol`): any JAX environment
+with a spec runs in it; Gymnasium environments run in the host loop (`modqn.host.gym_loop`)
+with the same pieces.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +26,8 @@ from flax import struct
 
 from modqn import replay as replay_lib
 from modqn.config import Config, learns_decision_values
-from modqn.env import Cleaner, EnvState
+from modqn.envs import BoundEnv
+from modqn.envs import make as make_env
 from modqn.learner import LearnerState, init_learner, make_update, update_target
 from modqn.networks import make_network
 from modqn.scalarization import select_action
@@ -35,8 +40,8 @@ class TrainState:
 
     learner: LearnerState
     replay: replay_lib.ReplayBuffer
-    env_state: EnvState  # [N] environments
-    obs: jax.Array  # [N, 50, 50, 1] uint8
+    env_state: Any  # [N] environment states
+    obs: jax.Array  # [N, *observation_shape]
     key: jax.Array
     episode_return: jax.Array  # [N, O] running per-objective return
     episode_length: jax.Array  # [N]
@@ -72,16 +77,17 @@ class Trainer(NamedTuple):
     num_chunks: int
 
 
-def make_train(config: Config) -> Trainer:
-    """Build `init`, `run_chunk(state, t0)` and `train(key)` for one seed.
+def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
+    """Build `init`, `run_chunk(state, t0)` and `train(key)` for one seed, on `env` (a JAX
+    environment bound to its params, `modqn.envs.bind`; default the one `config.env` names).
 
     `run_chunk` advances `config.train.chunk_steps` environment steps starting at global step
     `t0` (pass `t0` unbatched when vmapping over seeds). `train(key)` runs every chunk.
     """
     tc = config.train
-    env = Cleaner()
-    env_params = config.env.to_params()
-    network = make_network(config.network)
+    env, env_params, spec = make_env(config.env) if env is None else env
+    config.check_for(spec)
+    network = make_network(config.network, spec)
     update = make_update(config, network)
     n = tc.num_envs
     updates_per_iteration = max(1, n // tc.train_period)
@@ -94,14 +100,16 @@ def make_train(config: Config) -> Trainer:
         if use_decision_values is None:
             use_decision_values = tc.decision_values
         if priorities is None:
-            priorities = tc.priorities
+            priorities = tc.priorities_for(spec.objectives)
         key, net_key, env_key = jax.random.split(key, 3)
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
             jax.random.split(env_key, n), env_params
         )
         return TrainState(
             learner=init_learner(config, network, net_key),
-            replay=replay_lib.init(tc.replay_size, obs.shape[1:], network.num_objectives),
+            replay=replay_lib.init(
+                tc.replay_size, obs.shape[1:], network.num_objectives, obs.dtype
+            ),
             env_state=env_state,
             obs=obs,
             key=key,

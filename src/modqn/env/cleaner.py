@@ -6,11 +6,19 @@ from typing import Any
 
 import jax
 
-from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
+from modqn.env.constants import (
+    NUM_ACTIONS,
+    NUM_DIRT,
+    NUM_OBJECTIVES,
+    OBJECTIVE_NAMES,
+    OBJECTIVE_SHORT,
+    OBS_SIZE,
+)
 from modqn.env.dynamics import transition
 from modqn.env.layout import reset_layout, reset_state
 from modqn.env.observation import render_observation
 from modqn.env.types import EnvParams, EnvState
+from modqn.envs.protocol import EnvSpec
 from modqn.tree import skip_unless, update_rows
 
 
@@ -37,6 +45,22 @@ class Cleaner:
     def default_params(self) -> EnvParams:
         """The rules of docs/cleaner.md (reference values where the paper text differs)."""
         return EnvParams()
+
+    def spec(self, params: EnvParams) -> EnvSpec:
+        """The protocol's spec (`modqn.envs.protocol`). One step's reward (ca, fc, rg): ca in
+        {-1, 0}; fc the dirt items touched in the step (at most all NUM_DIRT); rg -1 at low
+        energy, else the energy charged, at most `charge_rate` (of a missing 1)."""
+        return EnvSpec(
+            id="cleaner-v0",
+            observation_shape=self.observation_shape,
+            observation_dtype="uint8",
+            num_actions=NUM_ACTIONS,
+            objectives=OBJECTIVE_SHORT,
+            objective_names=OBJECTIVE_NAMES,
+            reward_low=(-1.0, 0.0, -1.0),
+            reward_high=(0.0, float(NUM_DIRT), float(params.charge_rate)),
+            max_episode_steps=int(params.max_steps),
+        )
 
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """A new random layout and its first observation: (obs [50, 50, 1] uint8, state)."""
@@ -133,3 +157,7 @@ def reset_slots(batch: int) -> int:
     """Resets computed per pass of `step_batch_auto_reset`: about one per 256 environments
     (episodes last hundreds of steps, so more than that rarely end in the same step)."""
     return max(1, min(batch, -(-batch // 256)))
+
+
+CLEANER_SPEC = Cleaner().spec(EnvParams())
+"""Cleaner's spec under the default rules (docs/cleaner.md)."""

@@ -108,12 +108,11 @@ _unpack = jax.jit(unpack)
 
 
 def reward_space(params: EnvParams) -> spaces.Box:
-    """One step's reward vector (ca, fc, rg): ca in {-1, 0}; fc the dirt items touched in the
-    step (at most all NUM_DIRT); rg -1 at low energy, else the energy charged, at most
-    `charge_rate` (of a missing 1; `check_rules` keeps it in [0, 1])."""
-    low = np.array([-1.0, 0.0, -1.0], dtype=np.float32)
-    high = np.array([0.0, NUM_DIRT, params.charge_rate], dtype=np.float32)
-    return spaces.Box(low, high, dtype=np.float32)
+    """One step's reward vector (ca, fc, rg), with the bounds of `Cleaner.spec`."""
+    spec = Cleaner().spec(params)
+    return spaces.Box(
+        np.array(spec.reward_low, np.float32), np.array(spec.reward_high, np.float32)
+    )
 
 
 class InvalidActionError(gym.error.InvalidAction, ValueError):
