@@ -1,7 +1,8 @@
 """Run folders and Orbax checkpoints: atomic periodic saves, the best model, resuming, loading.
 
 A run folder holds:
-  run.json            what the folder is (format marker, seeds, variant, progress)
+  run.json            what the folder is (format marker, seeds, variant, progress, and the
+                      environment's spec, `modqn.envs.EnvSpec`)
   config.json         the full Config
   checkpoints/<step>  periodic checkpoints (training state, params, host metadata); the last few
   best/<step>         per-seed best params by mean recent total reward (the reference's selection)
@@ -37,6 +38,7 @@ import jax
 import orbax.checkpoint as ocp
 
 from modqn.config import Config, ConfigError, check_objectives
+from modqn.envs import EnvSpec, EnvSpecError, check_same_learner_view
 from modqn.packed import checksums, pack_tree, packed_like, unpack_tree, verify_checksums
 from modqn.tree import device_of
 
@@ -63,6 +65,7 @@ class Run:
     params: Any
     which: str
     status: str = "complete"  # run.json's: running, interrupted, diverged or complete
+    spec: EnvSpec | None = None  # the environment it was trained on
 
     @property
     def variant(self) -> str:
@@ -345,17 +348,34 @@ class CheckpointStore:
         self.best.close()
 
 
-def abstract_params(config: Config, num_seeds: int):
+def abstract_params(config: Config, num_seeds: int, spec: EnvSpec):
     """Shape-and-dtype tree of a run's params with a leading seed axis, without computing them
-    (traced once per network config and number of seeds; each call gets its own containers)."""
-    return jax.tree.map(lambda leaf: leaf, _abstract_params(config.network, num_seeds))
+    (traced once per network config, environment spec and number of seeds; each call gets its
+    own containers)."""
+    return jax.tree.map(lambda leaf: leaf, _abstract_params(config.network, num_seeds, spec))
+
+
+def run_spec(info: dict, config: Config, path: Path) -> EnvSpec:
+    """The environment spec run.json records; a run that records none was trained on the
+    JAX environment its config names, whose spec is rebuilt."""
+    if "env" in info:
+        try:
+            return EnvSpec.from_dict(info["env"])
+        except (EnvSpecError, TypeError) as error:
+            raise RunError(f"{path / 'run.json'}: unreadable environment spec ({error})") from error
+    from modqn.envs import make
+
+    try:
+        return make(config.env).spec
+    except EnvSpecError as error:
+        raise RunError(f"{path}: no environment spec in run.json ({error})") from error
 
 
 @functools.lru_cache(maxsize=32)
-def _abstract_params(network_config, num_seeds: int):
+def _abstract_params(network_config, num_seeds: int, spec: EnvSpec):
     from modqn.networks import make_network
 
-    network = make_network(network_config)
+    network = make_network(network_config, spec)
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     return jax.eval_shape(jax.vmap(network.init), keys)
 
@@ -368,18 +388,28 @@ def load_run(run_dir: Path | str, which: Literal["best", "last"] = "best") -> Ru
     info = read_run_info(run_dir)
     config = read_config(run_dir)
     seeds = tuple(int(s) for s in info["seeds"])
+    spec = run_spec(info, config, run_dir)
     store = CheckpointStore(run_dir, read_only=True)
     try:
-        _, params = store.restore_params(which, abstract_params(config, len(seeds)))
+        _, params = store.restore_params(which, abstract_params(config, len(seeds), spec))
     finally:
         store.close()
     status = str(info.get("status", "complete"))
-    return Run(path=run_dir, config=config, seeds=seeds, params=params, which=which, status=status)
+    return Run(
+        path=run_dir,
+        config=config,
+        seeds=seeds,
+        params=params,
+        which=which,
+        status=status,
+        spec=spec,
+    )
 
 
 def load_modules(
     sources: dict[str, Path | str],
     num_seeds: int,
+    spec: EnvSpec,
     which: Literal["best", "last"] = "best",
     flag: str = "--swap",
     view: tuple[str, int] | None = None,
@@ -388,7 +418,8 @@ def load_modules(
     """{objective: run folder} -> {objective index: that run's module params [num_seeds, ...]}.
 
     Seed i gets the module of the other run's seed i; a run of one seed lends its module to
-    every seed. `flag` names the option in error messages. `view` (`NetworkConfig.view`), when
+    every seed. The other run's environment must match `spec` (observations, actions and
+    objectives: `check_same_learner_view`). `flag` names the option in error messages. `view` (`NetworkConfig.view`), when
     given, must be the other run's: a module reads the view as it was trained to, and two
     borders can give the same parameter shapes. `acting_on_decision_values` names the
     objectives whose module goes into a MODQN-DV agent to act as loaded (swapped in, or
@@ -397,9 +428,7 @@ def load_modules(
     """
     import jax.numpy as jnp
 
-    from modqn.env.constants import OBJECTIVE_SHORT
-
-    check_objectives(sources, flag)
+    check_objectives(sources, flag, spec.objectives)
     modules, loaded = {}, {}
     for objective, run_dir in sources.items():
         folder = Path(run_dir).resolve()
@@ -409,6 +438,10 @@ def load_modules(
         except RunError as error:
             raise ConfigError(f"{flag} {objective}: {error}") from error
         other = loaded[folder]
+        try:
+            check_same_learner_view(spec, other.spec, f"{flag} {objective}={run_dir}")
+        except EnvSpecError as error:
+            raise ConfigError(str(error)) from error
         other_view = other.config.network.view
         if view is not None and other_view != view:
             raise ConfigError(
@@ -429,8 +462,9 @@ def load_modules(
                 RunWarning,
                 stacklevel=3,
             )
-        module = other.params[OBJECTIVE_SHORT.index(objective)]
+        index = spec.objectives.index(objective)
+        module = other.params[index]
         if len(other.seeds) == 1 and num_seeds > 1:
             module = jax.tree.map(lambda x: jnp.repeat(x, num_seeds, axis=0), module)
-        modules[OBJECTIVE_SHORT.index(objective)] = module
+        modules[index] = module
     return modules

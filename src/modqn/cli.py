@@ -46,7 +46,9 @@ def parse_swaps(items: tuple[str, ...]) -> dict[str, Path]:
 
 @dataclass
 class TrainArgs:
-    """Train MODQN-DV (`--variant dv`) or MODQN (`--variant nodv`); any config field can be set."""
+    """Train MODQN-DV (`--variant dv`) or MODQN (`--variant nodv`) on any environment
+    (`--env ID`: cleaner-v0 by default, a JAX environment, or any Gymnasium id such as
+    deep-sea-treasure-v0); any config field can be set."""
 
     config: Annotated[Config, tyro.conf.arg(name="")]
     variant: Literal["dv", "nodv"] = "dv"
@@ -75,8 +77,10 @@ class EvaluateArgs:
     """Run folders (one or many, either variant)."""
     priorities: str | None = None
     """One priority vector, e.g. 0.5,0.3,0.2 (a zero switches that module off)."""
-    priority_sets: Literal["paper"] = "paper"
-    """The paper's ten priority sets (used unless --priorities is given)."""
+    priority_sets: Literal["default", "paper", "family"] = "default"
+    """Priority sets (unless --priorities is given): paper, the paper's ten for Cleaner; family,
+    the simplex's centre, corners and pairwise mixes of the env's objectives; default, paper
+    for Cleaner and family for any other environment."""
     episodes: int | None = None
     """Episodes per model and priority set (default: the run's eval.episodes)."""
     which: Literal["best", "last"] = "best"
@@ -154,7 +158,16 @@ class BenchArgs:
     """Zero pixels around the view for `bench train` (the quick preset: VALID with 1)."""
 
 
+def env_flag(argv: list[str]) -> list[str]:
+    """`--env ID` (or `--env=ID`) is `--env.id ID`: the environment to train on."""
+    return [
+        "--env.id" if a == "--env" else "--env.id=" + a[6:] if a.startswith("--env=") else a
+        for a in argv
+    ]
+
+
 def _train(argv: list[str]) -> None:
+    argv = env_flag(argv)
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--resume", type=Path, default=None)

@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+
 class ConfigError(ValueError):
     """A configuration value is invalid; the message names the field."""
 

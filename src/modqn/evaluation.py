@@ -17,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from modqn.config import ConfigError, NetworkConfig, check_count, check_priorities
-from modqn.env import Cleaner
-from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES
+from modqn.config import ConfigError, EnvConfig, NetworkConfig, check_count, check_priorities
+from modqn.envs import BoundEnv, EnvSpec
+from modqn.envs import make as make_env
 from modqn.networks import make_network
 from modqn.scalarization import decision_values_used, q_sigma, tie_breaker
 from modqn.tree import committed, where_leading
@@ -42,8 +42,8 @@ class EvalResult(NamedTuple):
 class Trace(NamedTuple):
     """One greedy episode, step by step (T steps; index t is before action t)."""
 
-    states: Any  # EnvState with a leading [T] axis on every leaf
-    observations: np.ndarray  # [T, 50, 50, 1] uint8
+    states: Any  # the env's state with a leading [T] axis on every leaf
+    observations: np.ndarray  # [T, *observation_shape]
     actions: np.ndarray  # [T] int
     decision_values: np.ndarray  # [T, O] scaled d_i (0 for switched-off modules)
     rewards: np.ndarray  # [T, O] rewards of step t
@@ -61,10 +61,11 @@ class _Carry(NamedTuple):
     t: jax.Array
 
 
-@functools.cache
-def cleaner() -> Cleaner:
-    """One environment instance, so jitted programs keyed on it are compiled once."""
-    return Cleaner()
+@functools.lru_cache(maxsize=16)
+def bound_env(env_config: EnvConfig = EnvConfig()) -> BoundEnv:
+    """The JAX environment of `env_config`, made once, so that jitted programs keyed on it
+    are compiled once."""
+    return make_env(env_config)
 
 
 def episode_keys(eval_seed: int, episodes: int, first: int = 0) -> tuple[jax.Array, jax.Array]:
@@ -82,23 +83,31 @@ def active_objectives(priorities: Sequence[float]) -> tuple[int, ...]:
     return tuple(i for i, p in enumerate(check_priorities(priorities)) if p > 0)
 
 
+def resolve_env(env: BoundEnv | EnvConfig | None) -> BoundEnv:
+    """A bound JAX environment from one, from an `EnvConfig`, or the default config's."""
+    if isinstance(env, BoundEnv):
+        return env
+    return bound_env(env or EnvConfig())
+
+
 def greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objectives):
     """Greedy a = argmax q_sigma, q_sigma = mu + sum_i d_i p_i scale(q_i) (Eq. for q_sigma).
 
-    obs [B, 50, 50, 1], priorities [B, O], keys [B]; `objectives` (static) are the modules
-    that run. Returns actions [B] and scaled decision values [B, O] (0 where a module is off).
+    obs [B, *observation_shape], priorities [B, O], keys [B]; `objectives` (static) are the
+    modules that run. Returns actions [B] and scaled decision values [B, O] (0 where a module
+    is off).
     """
     batch = obs.shape[0]
-    mu = jax.vmap(lambda k: tie_breaker(k, NUM_ACTIONS, mu_scale))(keys)
+    mu = jax.vmap(lambda k: tie_breaker(k, net.num_actions, mu_scale))(keys)
     if not objectives:  # every module off: only mu decides
-        return jnp.argmax(mu, axis=-1), jnp.zeros((batch, NUM_OBJECTIVES))
+        return jnp.argmax(mu, axis=-1), jnp.zeros((batch, net.num_objectives))
     out = net.apply(params, obs, objectives=objectives)
     q = jnp.moveaxis(out.q, 1, 0)  # [B, O', A]
     d = jnp.moveaxis(out.scaled_decision_value, 1, 0)  # [B, O']
     d = decision_values_used(d, use_dv)
     p = priorities[:, jnp.array(objectives)]
     actions = jnp.argmax(jax.vmap(q_sigma)(q, d, p, mu), axis=-1)
-    d_full = jnp.zeros((batch, NUM_OBJECTIVES)).at[:, jnp.array(objectives)].set(d)
+    d_full = jnp.zeros((batch, net.num_objectives)).at[:, jnp.array(objectives)].set(d)
     return actions, d_full
 
 
@@ -122,7 +131,7 @@ def _play_batch(
         state,
         obs,
         jnp.zeros(batch, bool),
-        jnp.zeros((batch, NUM_OBJECTIVES)),
+        jnp.zeros((batch, net.num_objectives)),
         jnp.zeros(batch, jnp.int32),
         jnp.zeros((), jnp.int32),
     )
@@ -191,7 +200,7 @@ def _evaluate_model(
     returns, lengths = jax.vmap(one_seed)(params)
     num_seeds = returns.shape[0]
     return (
-        returns.reshape(num_seeds, num_sets, episodes, NUM_OBJECTIVES),
+        returns.reshape(num_seeds, num_sets, episodes, net.num_objectives),
         lengths.reshape(num_seeds, num_sets, episodes),
     )
 
@@ -199,14 +208,20 @@ def _evaluate_model(
 _evaluate_jit = jax.jit(_evaluate_model, static_argnames=("net", "env", "max_steps", "objectives"))
 
 
-def check_priority_sets(priority_sets) -> np.ndarray:
-    """Validate priority sets: [P, O] non-negative, or one vector (P = 1)."""
-    array = np.asarray(priority_sets, dtype=np.float64)
+def check_priority_sets(priority_sets, objectives: tuple[str, ...] | None = None) -> np.ndarray:
+    """Validate priority sets: [P, O] non-negative (O the env's `objectives`, when given), or
+    one vector (P = 1)."""
+    try:
+        array = np.asarray(priority_sets, dtype=np.float64)
+    except ValueError as error:
+        raise ConfigError(f"priority_sets: expected priority vectors ({error})") from error
     if array.ndim == 1:
         array = array[None]
     if array.ndim != 2 or array.shape[0] == 0:
         raise ConfigError(f"priority_sets: expected a list of priority vectors, got {array.shape}")
-    return np.array([check_priorities(p, f"priority_sets[{i}]") for i, p in enumerate(array)])
+    return np.array(
+        [check_priorities(p, f"priority_sets[{i}]", objectives) for i, p in enumerate(array)]
+    )
 
 
 def evaluate(
@@ -218,15 +233,17 @@ def evaluate(
     max_steps: int,
     use_decision_values: Sequence[bool],
     mu_scale: float = 0.01,
-    env_params=None,
+    env: BoundEnv | EnvConfig | None = None,
 ) -> EvalResult:
-    """Greedy play of R models (each params tree with a leading [S] seed axis) on shared layouts.
+    """Greedy play of R models (each params tree with a leading [S] seed axis) on shared
+    episodes of the JAX environment `env` (a bound env or an `EnvConfig`; default Cleaner).
 
     One priority set runs statically: its zero-weight modules' networks do not run. Several
     sets are vmapped: a zero weight then contributes exactly 0 to q_sigma. The params are
     committed to their device first, so that fresh and loaded models share a compiled program.
     """
-    sets = check_priority_sets(priority_sets)
+    env, env_params, spec = resolve_env(env)
+    sets = check_priority_sets(priority_sets, spec.objectives)
     if len(use_decision_values) != len(params_by_run):
         raise ConfigError(
             f"use_decision_values: one flag per run, got {len(use_decision_values)} "
@@ -234,10 +251,10 @@ def evaluate(
         )
     check_count(episodes, "episodes")
     check_count(max_steps, "max_steps")
-    env = cleaner()
-    env_params = env.default_params if env_params is None else env_params
-    net = make_network(network_config)
-    objectives = active_objectives(sets[0]) if len(sets) == 1 else tuple(range(NUM_OBJECTIVES))
+    net = make_network(network_config, spec)
+    objectives = (
+        active_objectives(sets[0]) if len(sets) == 1 else tuple(range(spec.num_objectives))
+    )
     reset_keys, step_roots = episode_keys(eval_seed, episodes)
     returns, lengths = [], []
     for params, use_dv in zip(params_by_run, use_decision_values, strict=True):
@@ -259,22 +276,107 @@ def evaluate(
     return EvalResult(np.stack(returns), np.stack(lengths), sets)
 
 
-def random_baseline(
-    network_config: NetworkConfig, episodes: int, eval_seed: int, max_steps: int, env_params=None
+@functools.partial(jax.jit, static_argnames=("net", "objectives"))
+def _greedy_jit(net, params, obs, priorities, keys, use_dv, mu_scale, objectives):
+    return greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objectives)
+
+
+def evaluate_gym(
+    params_by_run: Sequence[Params],
+    network_config: NetworkConfig,
+    spec: EnvSpec,
+    priority_sets,
+    episodes: int,
+    eval_seed: int,
+    max_steps: int | None,
+    use_decision_values: Sequence[bool],
+    mu_scale: float = 0.01,
 ) -> EvalResult:
-    """A uniformly random policy on the same shared layouts: every priority 0 switches every
+    """`evaluate` for a Gymnasium environment (`spec.id`), stepped on the host: episode i of
+    every model, seed and priority set is reset with seed `eval_seed + i`, and its mu keys
+    come from `episode_keys` as in `evaluate`. Every episode of one model and seed is one
+    batch for the networks; `max_steps` (default the env's limit) ends episodes early."""
+    from modqn.host.gym_loop import HostEnvs
+
+    sets = check_priority_sets(priority_sets, spec.objectives)
+    check_count(episodes, "episodes")
+    limit = check_count(max_steps, "max_steps") if max_steps else spec.max_episode_steps
+    net = make_network(network_config, spec)
+    _, step_roots = episode_keys(eval_seed, episodes)
+    batch = len(sets) * episodes
+    flat_p = jnp.asarray(np.repeat(sets, episodes, axis=0), jnp.float32)
+    flat_roots = jnp.tile(step_roots, len(sets))
+    envs = HostEnvs(spec.id, batch, spec)
+    all_returns, all_lengths = [], []
+    try:
+        for params, use_dv in zip(params_by_run, use_decision_values, strict=True):
+            run_returns, run_lengths = [], []
+            for seed_params in _seeds_of(committed(params)):
+                obs = np.stack(
+                    [
+                        envs._obs(env.reset(seed=(eval_seed + i % episodes) % 2**31)[0])
+                        for i, env in enumerate(envs.envs)
+                    ]
+                )
+                returns = np.zeros((batch, spec.num_objectives))
+                lengths = np.zeros(batch, np.int64)
+                live = np.ones(batch, bool)
+                for t in range(limit):
+                    keys = jax.vmap(lambda k, t=t: jax.random.fold_in(k, t))(flat_roots)
+                    actions, _ = _greedy_jit(
+                        net,
+                        seed_params,
+                        jnp.asarray(obs),
+                        flat_p,
+                        keys,
+                        jnp.asarray(bool(use_dv)),
+                        jnp.float32(mu_scale),
+                        tuple(range(spec.num_objectives)),
+                    )
+                    for b in np.flatnonzero(live):
+                        o, r, term, trunc, _ = envs.envs[b].step(int(actions[b]) + envs._start)
+                        obs[b] = envs._obs(o)
+                        returns[b] += np.asarray(r, np.float64).reshape(-1)
+                        lengths[b] += 1
+                        live[b] = not (term or trunc)
+                    if not live.any():
+                        break
+                run_returns.append(returns.reshape(len(sets), episodes, -1))
+                run_lengths.append(lengths.reshape(len(sets), episodes))
+            all_returns.append(np.stack(run_returns))
+            all_lengths.append(np.stack(run_lengths))
+    finally:
+        envs.close()
+    return EvalResult(np.stack(all_returns), np.stack(all_lengths), sets)
+
+
+def _seeds_of(params: Params) -> list[Params]:
+    count = jax.tree.leaves(params)[0].shape[0]
+    return [jax.tree.map(lambda x, i=i: x[i], params) for i in range(count)]
+
+
+def random_baseline(
+    network_config: NetworkConfig,
+    episodes: int,
+    eval_seed: int,
+    max_steps: int,
+    env: BoundEnv | EnvConfig | None = None,
+) -> EvalResult:
+    """A uniformly random policy on the same shared episodes: every priority 0 switches every
     module off, so only the random tie-breaker mu chooses (no network runs)."""
-    params = jax.vmap(make_network(network_config).init)(jax.random.split(jax.random.key(0), 1))
+    env = resolve_env(env)
+    net = make_network(network_config, env.spec)
+    params = jax.vmap(net.init)(jax.random.split(jax.random.key(0), 1))
     return evaluate(
         [params],
         network_config,
-        [(0.0, 0.0, 0.0)],
+        [(0.0,) * env.spec.num_objectives],
         episodes,
         eval_seed,
         max_steps,
         [False],
         1.0,
-        env_params,
+        env,
     )
 
 
@@ -322,15 +424,14 @@ def trace_episode(
     max_steps: int = 2000,
     use_decision_values: bool = True,
     mu_scale: float = 0.01,
-    env_params=None,
+    env: BoundEnv | EnvConfig | None = None,
 ) -> Trace:
     """Step-by-step record of evaluation episode `episode` of one model (params without [S])."""
-    p = np.array(check_priorities(priorities))
-    env = cleaner()
-    env_params = env.default_params if env_params is None else env_params
+    env, env_params, spec = resolve_env(env)
+    p = np.array(check_priorities(priorities, "priorities", spec.objectives))
     reset_keys, step_roots = episode_keys(eval_seed, 1, first=check_count(episode, "episode", 0))
     states, obs, actions, d, rewards, done = _trace_jit(
-        make_network(network_config),
+        make_network(network_config, spec),
         env,
         env_params,
         committed(params),

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+PAPER_OBJECTIVES = ("ca", "fc", "rg")
+"""Cleaner's objectives, which the paper's priority sets weigh."""
+
 # The paper's ten evaluation priority sets (p_ca, p_fc, p_rg); the first is the baseline.
 PAPER_PRIORITY_SETS: tuple[tuple[float, float, float], ...] = (
     (1.0, 1.0, 1.0),

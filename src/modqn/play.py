@@ -17,7 +17,7 @@ import numpy as np
 from modqn.config import check_priorities
 from modqn.env.constants import OBJECTIVE_NAMES
 from modqn.env.viewer import compose_frame
-from modqn.evaluation import cleaner, episode_keys
+from modqn.evaluation import bound_env, episode_keys
 from modqn.policy import MODQNPolicy
 
 STEP = 0.1
@@ -42,9 +42,10 @@ class PlaySession:
     """The state of a live session: priorities, the running episode, pause; no pygame here."""
 
     def __init__(self, run, priorities=None, seed_index: int = 0, episode: int = 0):
+        if run.config.env.id != "cleaner-v0":
+            raise PlayError(f"{run.path}: modqn play shows Cleaner runs, not {run.config.env.id}")
         self.policy = MODQNPolicy(run, seed_index=seed_index)
-        self.env = cleaner()
-        self.env_params = run.config.env.to_params()
+        self.env, self.env_params, _ = bound_env(run.config.env)
         self.eval_seed = run.config.eval.seed
         self.priorities = np.array(
             check_priorities((1.0, 1.0, 1.0) if priorities is None else priorities)

@@ -12,10 +12,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from modqn.env.constants import OBJECTIVE_NAMES, OBJECTIVE_SHORT  # noqa: E402
-
 VARIANT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
-OBJECTIVE_COLOURS = ("red", "green", "blue")  # ca, fc, rg, as the video's bars
+OBJECTIVE_COLOURS = ("red", "green", "blue", "orange", "purple", "brown")  # Cleaner's first three
+"""Objective i's colour (cycled): Cleaner's ca, fc, rg as the video's bars."""
+
+
+def _objective_names(count: int, names) -> tuple[str, ...]:
+    return tuple(names) if names is not None else tuple(f"r{i}" for i in range(count))
+
+
+def _colour(i: int) -> str:
+    return OBJECTIVE_COLOURS[i % len(OBJECTIVE_COLOURS)]
 
 
 def read_metrics(path: Path) -> dict[int, np.ndarray]:
@@ -78,21 +85,23 @@ def training_curves_figure(runs: dict[str, list[Path]], smoothing: int = 100):
     return fig
 
 
-def plot_decision_values(trace, out: Path, title: str | None = None) -> Path:
+def plot_decision_values(trace, out: Path, title: str | None = None, names=None) -> Path:
     """`decision_values_figure`, written to `out`."""
-    return _save(decision_values_figure(trace, title), out)
+    return _save(decision_values_figure(trace, title, names), out)
 
 
-def decision_values_figure(trace, title: str | None = None):
+def decision_values_figure(trace, title: str | None = None, names=None):
     """Each objective's scaled decision value d_i along an episode (trace: an
-    `evaluation.Trace`), one panel per objective; markers where r_i != 0."""
+    `evaluation.Trace`), one panel per objective (`names`: the env's objective names);
+    markers where r_i != 0."""
     d = np.asarray(trace.decision_values)
     rewards = np.asarray(trace.rewards)
     steps = np.arange(len(d))
-    fig, axes = plt.subplots(len(OBJECTIVE_NAMES), 1, figsize=(9, 6), sharex=True)
-    for i, (ax, name, colour) in enumerate(
-        zip(axes, OBJECTIVE_NAMES, OBJECTIVE_COLOURS, strict=True)
-    ):
+    names = _objective_names(d.shape[1], names)
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2 * len(names)), sharex=True)
+    axes = np.atleast_1d(axes)
+    for i, (ax, name) in enumerate(zip(axes, names, strict=True)):
+        colour = _colour(i)
         ax.plot(steps, d[:, i], color=colour, lw=1, label=f"d ({name})")
         hits = np.flatnonzero(rewards[:, i] != 0)
         ax.scatter(
@@ -119,9 +128,10 @@ def plot_priority_sets(
     out: Path,
     paper: dict[str, np.ndarray] | None = None,
     random=None,
+    objectives=None,
 ) -> Path:
     """`priority_sets_figure`, written to `out`."""
-    return _save(priority_sets_figure(per_model, priority_sets, paper, random), out)
+    return _save(priority_sets_figure(per_model, priority_sets, paper, random, objectives), out)
 
 
 def priority_sets_figure(
@@ -129,14 +139,16 @@ def priority_sets_figure(
     priority_sets: np.ndarray,
     paper: dict[str, np.ndarray] | None = None,
     random=None,
+    objectives=None,
 ):
-    """One panel per objective and one for the total: each variant's mean per-episode return
+    """One panel per objective (`objectives`: the env's short names) and one for the total: each variant's mean per-episode return
     under each priority set as a bar (per_model: label -> [M, P, O] per-model means; the bar is
     the mean over models, its error bar their standard deviation), the paper's figure for the
     same label as a diamond on the bar (paper: label -> [P, 4] with the total), and a uniformly
-    random policy's return as a dashed line (random: (ca, fc, rg[, total]))."""
-    names = [*OBJECTIVE_SHORT, "total"]
+    random policy's return as a dashed line (random: one per objective[, total])."""
     sets = np.asarray(priority_sets)
+    objectives = _objective_names(sets.shape[1], objectives)
+    names = [*objectives, "total"]
     fig, axes = plt.subplots(len(names), 1, figsize=(12, 10), sharex=True)
     x = np.arange(len(sets))
     width = 0.8 / max(1, len(per_model))
@@ -175,7 +187,7 @@ def priority_sets_figure(
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1].set_xticks(x, [", ".join(f"{v:g}" for v in p) for p in sets], rotation=30)
-    axes[-1].set_xlabel("priorities (ca, fc, rg)")
+    axes[-1].set_xlabel(f"priorities ({', '.join(objectives)})")
     fig.suptitle("Mean per-episode return of each objective under each priority set")
     return fig
 

@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from modqn.config import Config, ConfigError, check_count
-from modqn.paper_results import PAPER_PRIORITY_SETS
-from modqn.env.constants import OBJECTIVE_SHORT
-from modqn.paper_results import paper_priority_sets, paper_sums
+from modqn.env.constants import OBJECTIVE_NAMES, OBJECTIVE_SHORT
+from modqn.paper_results import PAPER_PRIORITY_SETS, paper_priority_sets, paper_sums
 from modqn.parallel import Job, Parallel, choose_core_groups, train_in_processes
 from modqn.reporting import (
     Table,
@@ -252,9 +251,10 @@ def reproduce(
         out / "priority_sets.png",
         paper={VARIANTS[v]: paper[v].sums for v in VARIANTS},
         random=random,
+        objectives=OBJECTIVE_SHORT,
     )
     trace = run_trace(runs["dv"], (1.0, 1.0, 1.0), seed_index=0, episode=0)
-    plot_decision_values(trace, out / "decision_values.png")
+    plot_decision_values(trace, out / "decision_values.png", names=OBJECTIVE_NAMES)
     short = truncate_trace(trace, GIF_STEPS)
     write_video(trace_frames(short, size=200), out / "episode.gif", fps=20)
     summary = {
@@ -268,7 +268,7 @@ def reproduce(
         "train_processes_cores": cores,
         "tables": {v: _jsonable(ours[v], ours[o]) for v, o in (("dv", "nodv"), ("nodv", "dv"))},
         "per_seed_mean_returns": {v: m.round(4).tolist() for v, m in per_model.items()},
-        "summary": {v: summarise(r.returns[0], sets) for v, r in results.items()},
+        "summary": {v: summarise(r.returns[0], sets, OBJECTIVE_SHORT) for v, r in results.items()},
         "paper": {v: _jsonable(paper[v], paper[o]) for v, o in (("dv", "nodv"), ("nodv", "dv"))},
         "headline_counts": counts,
         "random_policy": dict(zip((*OBJECTIVE_SHORT, "total"), random.tolist(), strict=True)),

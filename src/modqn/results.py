@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -9,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from modqn.config import ConfigError, check_count, check_priorities
-from modqn.paper_results import PAPER_PRIORITY_SETS
-from modqn.env.constants import OBJECTIVE_SHORT
-from modqn.evaluation import EvalResult, evaluate
+from modqn.envs import EnvSpec, is_jax_env
+from modqn.evaluation import EvalResult, evaluate, evaluate_gym
+from modqn.paper_results import PAPER_OBJECTIVES, PAPER_PRIORITY_SETS
 
 VARIANTS = {"dv": "MODQN-DV", "nodv": "MODQN"}
 """The variants' names: dv, decision values on; nodv, every d_i = 1."""
@@ -20,16 +21,51 @@ PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 """The image formats `evaluate_runs` draws its figure in."""
 
 
-def resolve_priority_sets(priorities=None, priority_sets="paper") -> np.ndarray:
-    """One vector (`priorities`) or a named collection ('paper': the paper's ten sets)."""
+def priority_family(num_objectives: int) -> np.ndarray:
+    """The default priority sets of O objectives, as the paper's ten are for three: the
+    simplex's centre (all 1, the baseline) first, then its corners (one module alone), then
+    the pairwise mixes (two modules at 0.5 each; none for O = 2, where that is the centre)."""
+    sets = [(1.0,) * num_objectives]
+    for i in range(num_objectives):
+        sets.append(tuple(float(j == i) for j in range(num_objectives)))
+    if num_objectives > 2:
+        for i, j in itertools.combinations(range(num_objectives), 2):
+            sets.append(tuple(0.5 if k in (i, j) else 0.0 for k in range(num_objectives)))
+    return np.array(sets, dtype=np.float64)
+
+
+def resolve_priority_sets(priorities=None, priority_sets="default", spec=None) -> np.ndarray:
+    """One vector (`priorities`), a list of vectors, or a named collection: 'paper' (the
+    paper's ten sets for Cleaner), 'family' (`priority_family`), 'default' (the paper's for
+    Cleaner's objectives, else the family). Lengths are checked against `spec`'s objectives."""
+    objectives = None if spec is None else spec.objectives
     if priorities is not None:
-        return np.array([check_priorities(priorities, "priorities")])
-    if priority_sets == "paper" or priority_sets is None:
-        return np.array(PAPER_PRIORITY_SETS, dtype=np.float64)
+        return np.array([check_priorities(priorities, "priorities", objectives)])
+    if priority_sets is None:
+        priority_sets = "default"
     if isinstance(priority_sets, str):
-        raise ConfigError(f"priority_sets: unknown {priority_sets!r}, expected 'paper'")
+        paper_env = objectives is None or objectives == PAPER_OBJECTIVES
+        if priority_sets == "default":
+            priority_sets = "paper" if paper_env else "family"
+        if priority_sets == "paper":
+            if not paper_env:
+                raise ConfigError(
+                    f"priority_sets: the paper's sets weigh {', '.join(PAPER_OBJECTIVES)}; "
+                    f"{spec.id} has {', '.join(objectives)} (use 'family' or your own)"
+                )
+            return np.array(PAPER_PRIORITY_SETS, dtype=np.float64)
+        if priority_sets == "family":
+            if objectives is None:
+                raise ConfigError("priority_sets: 'family' needs the environment's spec")
+            return priority_family(len(objectives))
+        raise ConfigError(
+            f"priority_sets: unknown {priority_sets!r}, expected default, paper or family"
+        )
     return np.array(
-        [check_priorities(p, f"priority_sets[{i}]") for i, p in enumerate(priority_sets)]
+        [
+            check_priorities(p, f"priority_sets[{i}]", objectives)
+            for i, p in enumerate(priority_sets)
+        ]
     )
 
 
@@ -45,60 +81,85 @@ def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[Ev
                 f"{run.path}: its eval seed/max_steps differ from {runs[0].path}: the runs "
                 "would not play the same layouts"
             )
-        if run.config.env != runs[0].config.env:
+        if run.config.env != runs[0].config.env or run.spec != runs[0].spec:
             raise ConfigError(
                 f"{run.path}: its environment ({run.config.env}) differs from {runs[0].path}'s "
-                f"({runs[0].config.env}): the runs would not play the same layouts"
+                f"({runs[0].config.env}): the runs would not play the same episodes"
             )
     results = []
     for run in runs:
-        results.append(
-            evaluate(
-                [run.params],
-                run.config.network,
-                priority_sets,
-                episodes,
-                first.seed,
-                first.max_steps,
-                [run.config.train.decision_values],
-                run.config.train.mu_scale,
-                run.config.env.to_params(),
-            )
+        args = (
+            [run.params],
+            run.config.network,
+            priority_sets,
+            episodes,
+            first.seed,
+            first.max_steps,
+            [run.config.train.decision_values],
+            run.config.train.mu_scale,
         )
+        if is_jax_env(run.config.env.id):
+            results.append(evaluate(*args, run.config.env))
+        else:
+            network, sets, *rest = args[1:]
+            results.append(evaluate_gym(args[0], network, run.spec, sets, *rest))
     return results
 
 
-def random_policy_returns(config, episodes: int) -> np.ndarray:
-    """Mean per-episode (ca, fc, rg, total) of a uniformly random policy on the shared layouts
-    of `config` (a run's `Config`: its eval seed, episode length and environment)."""
+def random_policy_returns(config, episodes: int, spec: EnvSpec | None = None) -> np.ndarray:
+    """Mean per-episode return of each objective, and their total, of a uniformly random
+    policy on the shared episodes of `config` (a run's `Config`: its eval seed, episode length
+    and environment; `spec` its env's, needed for a Gymnasium one)."""
     from modqn.evaluation import random_baseline
 
-    result = random_baseline(
-        config.network, episodes, config.eval.seed, config.eval.max_steps, config.env.to_params()
-    )
+    if is_jax_env(config.env.id):
+        result = random_baseline(
+            config.network, episodes, config.eval.seed, config.eval.max_steps, config.env
+        )
+    else:
+        import jax
+
+        from modqn.networks import make_network
+
+        params = jax.vmap(make_network(config.network, spec).init)(
+            jax.random.split(jax.random.key(0), 1)
+        )
+        result = evaluate_gym(
+            [params],
+            config.network,
+            spec,
+            [(0.0,) * spec.num_objectives],
+            episodes,
+            config.eval.seed,
+            config.eval.max_steps,
+            [False],
+            1.0,
+        )
     means = result.returns[0, 0, 0].mean(axis=0)
     return np.append(means, means.sum())
 
 
 def models_beating_random(per_model: dict[str, np.ndarray], random) -> dict[str, np.ndarray]:
     """Per variant: [P, O] how many models' mean return is above the random policy's, per
-    priority set and objective (per_model[v] [M, P, O]; random: (ca, fc, rg[, total]))."""
-    objectives = np.asarray(random)[: len(OBJECTIVE_SHORT)]
-    return {v: (models > objectives).sum(axis=0) for v, models in per_model.items()}
+    priority set and objective (per_model[v] [M, P, O]; random: one per objective[, total])."""
+    return {
+        v: (models > np.asarray(random)[: models.shape[-1]]).sum(axis=0)
+        for v, models in per_model.items()
+    }
 
 
-def print_against_random(per_model: dict[str, np.ndarray], sets: np.ndarray, random) -> None:
-    """`models_beating_random` as a terminal table (random: (ca, fc, rg, total))."""
+def print_against_random(
+    per_model: dict[str, np.ndarray], sets: np.ndarray, random, objectives: tuple[str, ...]
+) -> None:
+    """`models_beating_random` as a terminal table (random: one per objective, then total)."""
     from rich.console import Console
     from rich.table import Table
 
-    cells = ", ".join(
-        f"{o} {x:.1f}" for o, x in zip((*OBJECTIVE_SHORT, "total"), random, strict=True)
-    )
+    cells = ", ".join(f"{o} {x:.1f}" for o, x in zip((*objectives, "total"), random, strict=True))
     table = Table(title=f"Models better than a uniformly random policy ({cells})")
     table.add_column("variant")
-    table.add_column("p (ca, fc, rg)")
-    for name in OBJECTIVE_SHORT:
+    table.add_column(f"p ({', '.join(objectives)})")
+    for name in objectives:
         table.add_column(name, justify="right")
     for variant, counts in models_beating_random(per_model, random).items():
         models = len(per_model[variant])
@@ -108,13 +169,15 @@ def print_against_random(per_model: dict[str, np.ndarray], sets: np.ndarray, ran
     Console().print(table)
 
 
-def summarise(model_returns: np.ndarray, priority_sets: np.ndarray) -> list[dict]:
+def summarise(
+    model_returns: np.ndarray, priority_sets: np.ndarray, objectives: tuple[str, ...]
+) -> list[dict]:
     """Per priority set: mean per-episode return of each objective and the total, and the
     spread (std over models) of each; `model_returns` [M, P, E, O] (M = runs x seeds)."""
     per_model = model_returns.mean(axis=2)  # [M, P, O]
     totals = per_model.sum(axis=-1, keepdims=True)
-    values = np.concatenate([per_model, totals], axis=-1)  # [M, P, 4]
-    names = [*OBJECTIVE_SHORT, "total"]
+    values = np.concatenate([per_model, totals], axis=-1)  # [M, P, O + 1]
+    names = [*objectives, "total"]
     rows = []
     for i, p in enumerate(priority_sets):
         row = {"priorities": [float(x) for x in p]}
@@ -125,17 +188,18 @@ def summarise(model_returns: np.ndarray, priority_sets: np.ndarray) -> list[dict
     return rows
 
 
-def print_summary(title: str, rows: list[dict]) -> None:
+def print_summary(title: str, rows: list[dict], objectives: tuple[str, ...]) -> None:
     """The summary as a terminal table (rich)."""
     from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title)
-    table.add_column("p (ca, fc, rg)")
-    for name in [*OBJECTIVE_SHORT, "total"]:
+    table.add_column(f"p ({', '.join(objectives)})")
+    names = [*objectives, "total"]
+    for name in names:
         table.add_column(name, justify="right")
     for row in rows:
-        cells = [f"{row[n]:.1f} ± {row[n + '_std']:.1f}" for n in [*OBJECTIVE_SHORT, "total"]]
+        cells = [f"{row[n]:.1f} ± {row[n + '_std']:.1f}" for n in names]
         table.add_row(", ".join(f"{x:g}" for x in row["priorities"]), *cells)
     Console().print(table)
 
@@ -152,6 +216,7 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
     replacements = load_modules(
         swaps,
         len(run.seeds),
+        run.spec,
         which,
         view=run.config.network.view,
         acting_on_decision_values=tuple(swaps) if run.config.train.decision_values else (),
@@ -162,7 +227,7 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
 def evaluate_runs(
     run_dirs: Sequence[Path | str],
     priorities: Sequence[float] | None = None,
-    priority_sets: str | Sequence[Sequence[float]] | None = "paper",
+    priority_sets: str | Sequence[Sequence[float]] | None = "default",
     episodes: int | None = None,
     json: bool = False,
     which: str = "best",
@@ -172,7 +237,7 @@ def evaluate_runs(
 ) -> dict:
     """Evaluate run folders; prints tables per variant (unless `json`) and returns them all.
 
-    `swaps` maps an objective (ca, fc, rg) to another run folder whose module for that
+    `swaps` maps an objective (by short name) to another run folder whose module for that
     objective replaces every evaluated run's own (modules are independent networks). With
     `random`, a uniformly random policy plays the same layouts too, and each variant's models
     are counted against it. With `plot`, an image file, each variant's returns under each
@@ -182,7 +247,7 @@ def evaluate_runs(
     "runs": [{path, variant, seeds}],
     "variants": {variant: [rows]}, "per_model": {variant: [M, P, O] mean returns}} with rows as
     in `summarise` (spread = std over the runs' seeds of that variant), and with `random`
-    "random_policy": {ca, fc, rg, total}.
+    "random_policy": {objective: mean, ..., total}; "objectives": the env's short names.
     """
     from modqn.checkpoint import RunWarning, load_run, make_file_folder
 
@@ -192,7 +257,6 @@ def evaluate_runs(
         raise ConfigError(f"plot: {plot} is not a {', '.join(PLOT_SUFFIXES)} file name")
     if plot is not None:
         make_file_folder(plot, "plot")  # before the evaluation, not after it
-    sets = resolve_priority_sets(priorities, priority_sets)
     if not run_dirs:
         raise ConfigError("runs: give at least one run folder")
     folders = [Path(d).resolve() for d in run_dirs]
@@ -208,6 +272,9 @@ def evaluate_runs(
                 RunWarning,
                 stacklevel=2,
             )
+    spec = runs[0].spec
+    sets = resolve_priority_sets(priorities, priority_sets, spec)
+    objectives = spec.objectives
     if swaps:
         runs = [with_swapped_modules(run, swaps, which) for run in runs]
     results = evaluate_loaded(runs, sets, episodes)
@@ -222,13 +289,15 @@ def evaluate_runs(
         "which": which,
         "swaps": {objective: str(folder) for objective, folder in (swaps or {}).items()},
         "runs": [{"path": str(r.path), "variant": r.variant, "seeds": list(r.seeds)} for r in runs],
-        "variants": {v: summarise(returns, sets) for v, returns in variants.items()},
+        "variants": {v: summarise(returns, sets, objectives) for v, returns in variants.items()},
+        "env": spec.id,
+        "objectives": list(objectives),
     }
     per_model = {v: returns.mean(axis=2) for v, returns in variants.items()}  # [M, P, O]
     out["per_model"] = {v: m.round(4).tolist() for v, m in per_model.items()}
     if random:
-        means = random_policy_returns(runs[0].config, out["episodes"])
-        out["random_policy"] = dict(zip((*OBJECTIVE_SHORT, "total"), means.tolist(), strict=True))
+        means = random_policy_returns(runs[0].config, out["episodes"], spec)
+        out["random_policy"] = dict(zip((*objectives, "total"), means.tolist(), strict=True))
     if plot is not None:
         from modqn.plots import plot_priority_sets
 
@@ -237,6 +306,7 @@ def evaluate_runs(
             sets,
             Path(plot),
             random=means if random else None,
+            objectives=objectives,
         )
     if not json:
         for variant, rows in out["variants"].items():
@@ -245,7 +315,8 @@ def evaluate_runs(
                 f"{VARIANTS[variant]}: mean per-episode return ± std over {models} "
                 f"model{'s' if models != 1 else ''}, {out['episodes']} episodes each",
                 rows,
+                objectives,
             )
         if random:
-            print_against_random(per_model, sets, means)
+            print_against_random(per_model, sets, means, objectives)
     return out

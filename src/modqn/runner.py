@@ -27,7 +27,8 @@ from modqn.config import (
     check_count,
     parse_module_sources,
 )
-from modqn.env.constants import OBJECTIVE_SHORT
+from modqn.envs import EnvSpec, is_jax_env
+from modqn.envs import make as make_env
 from modqn.lock import LOCK_NAME, check_not_in_use, hold_run
 from modqn.train import StepMetrics, make_train, over_seeds, seed_keys
 from modqn.tree import committed, where_leading
@@ -35,12 +36,33 @@ from modqn.tree import committed, where_leading
 PLOT_EVERY_S = 300.0
 """A running training redraws its curve after a chunk when this long has passed."""
 
-METRIC_COLUMNS = (
-    ["seed", "episode", "env_step"]
-    + [f"ret_{o}" for o in OBJECTIVE_SHORT]
-    + ["total", "length"]
-    + [f"d_{o}" for o in OBJECTIVE_SHORT]
-)
+def metric_columns(objectives: tuple[str, ...]) -> list[str]:
+    """metrics.csv's columns: each objective's return and mean decision value per episode."""
+    return (
+        ["seed", "episode", "env_step"]
+        + [f"ret_{o}" for o in objectives]
+        + ["total", "length"]
+        + [f"d_{o}" for o in objectives]
+    )
+
+
+def env_spec(config: Config) -> EnvSpec:
+    """The spec of the environment `config.env` names: a JAX one, or a Gymnasium one."""
+    if is_jax_env(config.env.id):
+        return make_env(config.env).spec
+    from modqn.host.gym_loop import gym_spec
+
+    return gym_spec(config.env.id, config.env.max_steps)
+
+
+def trainer_for(config: Config):
+    """`init(keys)` and `run_chunk(states, t0)` over a leading seed axis: the jitted loop for
+    a JAX environment, the host loop for a Gymnasium one."""
+    if is_jax_env(config.env.id):
+        return compiled_trainer(config)
+    from modqn.host.gym_loop import host_trainer
+
+    return host_trainer(config)
 
 
 def compiled_trainer(config: Config):
@@ -56,7 +78,7 @@ def compiled_trainer(config: Config):
     shared_train = dataclasses.replace(
         config.train,
         decision_values=True,
-        priorities=(1, 1, 1),
+        priorities=(),
         total_steps=config.train.chunk_steps,
         keep_checkpoints=1,
         best_window=1,
@@ -66,7 +88,8 @@ def compiled_trainer(config: Config):
         config.replace(train=shared_train, eval=EvalConfig(), preset="custom")
     )
     use_dv = jnp.asarray(config.train.decision_values)
-    priorities = jnp.asarray(config.train.priorities, jnp.float32)
+    objectives = make_env(config.env).spec.objectives
+    priorities = jnp.asarray(config.train.priorities_for(objectives), jnp.float32)
     return (lambda keys: init(keys, use_dv, priorities)), run_chunk
 
 
@@ -191,7 +214,8 @@ def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -
     agent keeps its untrained decision value: that is allowed, and said."""
     from modqn.evaluation import swap_modules
 
-    sources = parse_module_sources(config.train.init_modules, "train.init_modules")
+    spec = env_spec(config)
+    sources = parse_module_sources(config.train.init_modules, "train.init_modules", spec.objectives)
     for objective, source in sources.items():
         if replacing is not None and Path(source).resolve() == Path(replacing).resolve():
             raise ConfigError(
@@ -201,12 +225,13 @@ def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -
     modules = ckpt.load_modules(
         sources,
         seeds,
+        spec,
         flag="train.init_modules",
         view=config.network.view,
         acting_on_decision_values=config.train.frozen if config.train.decision_values else (),
     )
     try:
-        swap_modules(ckpt.abstract_params(config, seeds), modules)
+        swap_modules(ckpt.abstract_params(config, seeds, spec), modules)
     except ConfigError as error:
         raise ConfigError(f"train.init_modules: {error}") from error
     return modules
@@ -250,18 +275,18 @@ def read_metrics(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _is_complete(row: dict) -> bool:
+def _is_complete(row: dict, columns: list[str]) -> bool:
     """Whether a metrics.csv row has every column, each a number."""
-    if None in row or set(row) != set(METRIC_COLUMNS):
+    if None in row or set(row) != set(columns):
         return False
     try:
-        [float(row[c]) for c in METRIC_COLUMNS]
+        [float(row[c]) for c in columns]
     except (TypeError, ValueError):
         return False
     return True
 
 
-def _truncate_metrics(path: Path, step: int) -> list[dict]:
+def _truncate_metrics(path: Path, step: int, columns: list[str]) -> list[dict]:
     """Drop rows written after the checkpoint being resumed (they will be replayed). A last row
     cut short (the process stopped while writing it: rows are written before the chunk's
     checkpoint) is dropped, and said; a malformed row before it is an error naming its line."""
@@ -276,7 +301,7 @@ def _truncate_metrics(path: Path, step: int) -> list[dict]:
     else:
         rows = read_metrics(path)
     for index, row in enumerate(rows):
-        if not _is_complete(row):
+        if not _is_complete(row, columns):
             line = index + 2  # after the header, counted from 1
             if index < len(rows) - 1:
                 raise ckpt.RunError(f"{path}: line {line} is malformed; mend or remove it")
@@ -289,8 +314,8 @@ def _truncate_metrics(path: Path, step: int) -> list[dict]:
     rows = [r for r in rows if int(r["env_step"]) <= step]
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(METRIC_COLUMNS)
-        writer.writerows([[r[c] for c in METRIC_COLUMNS] for r in rows])
+        writer.writerow(columns)
+        writer.writerows([[r[c] for c in columns] for r in rows])
     return rows
 
 
@@ -330,7 +355,9 @@ def train_run(
     out = Path(out)
     check_run_args(seeds, seed, resume, force)
     tc = config.train
-    if tc.learning_starts >= tc.total_steps and len(tc.frozen) < len(OBJECTIVE_SHORT):
+    spec = env_spec(config)  # an unknown or unusable environment fails before any work
+    config.check_for(spec)
+    if tc.learning_starts >= tc.total_steps and len(tc.frozen) < spec.num_objectives:
         raise ConfigError(
             f"train.learning_starts: {tc.learning_starts} is not below train.total_steps "
             f"{tc.total_steps}, so no module would learn"
@@ -342,11 +369,12 @@ def train_run(
     resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
     ckpt.make_folder(out, "out")
     with hold_run(out):
-        return _train_in_folder(config, out, seeds, seed, resuming, modules, progress)
+        return _train_in_folder(config, spec, out, seeds, seed, resuming, modules, progress)
 
 
 def _train_in_folder(
     config: Config,
+    spec: EnvSpec,
     out: Path,
     seeds: int,
     seed: int,
@@ -365,8 +393,10 @@ def _train_in_folder(
         "variant": "dv" if config.train.decision_values else "nodv",
         "status": "running",
         "steps_done": 0,
+        "env": spec.to_dict(),
     }
-    init, run_chunk = compiled_trainer(config)
+    columns = metric_columns(spec.objectives)
+    init, run_chunk = trainer_for(config)
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
     # the same compiled program.
     state = committed(init(seed_keys(seed, seeds)))
@@ -382,16 +412,16 @@ def _train_in_folder(
         step, state, best_params, meta = restored
         best_score = [float(x) for x in meta["best_score"]]
         counts = [int(x) for x in meta["episodes"]]
-        rows = _truncate_metrics(metrics_path, step)
+        rows = _truncate_metrics(metrics_path, step, columns)
     # Written once the checkpoint is restored: a resume that fails leaves the run as it was.
     ckpt.write_json_atomic(out / "config.json", config.to_dict())
     if not rows and step == 0:
         with open(metrics_path, "w", newline="") as f:
-            csv.writer(f).writerow(METRIC_COLUMNS)
+            csv.writer(f).writerow(columns)
     info["steps_done"] = step
     ckpt.write_json_atomic(out / "run.json", info)
 
-    bar = TrainProgress(progress, {"train": (tc.total_steps, step)})
+    bar = TrainProgress(progress, {"train": (tc.total_steps, step)}, spec.objectives)
     interrupted = False
     last_plot, plotted_step = time.perf_counter(), None
     try:
@@ -412,7 +442,7 @@ def _train_in_folder(
             step += tc.chunk_steps
             with open(metrics_path, "a", newline="") as f:
                 csv.writer(f).writerows(new_rows)
-            rows += [dict(zip(METRIC_COLUMNS, map(str, r), strict=True)) for r in new_rows]
+            rows += [dict(zip(columns, map(str, r), strict=True)) for r in new_rows]
             take, best_score = select_best(
                 _recent_totals(rows, seed_ids, tc.best_window), best_score, tc.best_window
             )
@@ -468,9 +498,12 @@ class TrainProgress:
     """Rich progress bars, one per labelled run, with steps/s and recent per-objective returns
     (or nothing when disabled)."""
 
-    def __init__(self, enabled: bool, runs: dict[str, tuple[int, int]]):
-        """`runs`: label -> (total steps, steps already done)."""
-        self.enabled = enabled
+    def __init__(
+        self, enabled: bool, runs: dict[str, tuple[int, int]], objectives: tuple[str, ...] = ()
+    ):
+        """`runs`: label -> (total steps, steps already done); `objectives`: the short names
+        whose recent returns the bar shows."""
+        self.enabled, self.objectives = enabled, objectives
         if not enabled:
             return
         from rich.progress import (
@@ -500,7 +533,7 @@ class TrainProgress:
         recent = rows[-20:]
         parts = [f"{steps_per_s:,.0f} steps/s"]
         if recent:
-            for o in OBJECTIVE_SHORT:
+            for o in self.objectives:
                 parts.append(f"{o} {np.mean([float(r[f'ret_{o}']) for r in recent]):.1f}")
             parts.append(f"episodes {len(rows)}")
         self.progress.update(self.tasks[label], advance=steps, info="  ".join(parts))

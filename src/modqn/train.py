@@ -75,11 +75,20 @@ class Trainer(NamedTuple):
     train: Callable[[jax.Array], tuple[TrainState, StepMetrics]]
     iterations_per_chunk: int
     num_chunks: int
+    # The algorithm box's pieces, for loops that step their environments elsewhere (the host
+    # loop): act(state, key, t) -> (actions [N], d [N, O]); record(state, actions, d, reward,
+    # terminated, truncated, next_obs) -> (state, metrics, done); learn_and_update_target(state,
+    # key, t) -> state.
+    act: Callable[..., tuple[jax.Array, jax.Array]]
+    record: Callable[..., tuple[TrainState, StepMetrics, jax.Array]]
+    learn_and_update_target: Callable[[TrainState, jax.Array, jax.Array], TrainState]
 
 
 def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
     """Build `init`, `run_chunk(state, t0)` and `train(key)` for one seed, on `env` (a JAX
     environment bound to its params, `modqn.envs.bind`; default the one `config.env` names).
+    A `BoundEnv` without an env (`BoundEnv(None, None, spec)`) gives the pieces the host loop
+    uses (`init`, `act`, `record`, `learn_and_update_target`), whose observations it fills in.
 
     `run_chunk` advances `config.train.chunk_steps` environment steps starting at global step
     `t0` (pass `t0` unbatched when vmapping over seeds). `train(key)` runs every chunk.
@@ -102,9 +111,13 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         if priorities is None:
             priorities = tc.priorities_for(spec.objectives)
         key, net_key, env_key = jax.random.split(key, 3)
-        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
-            jax.random.split(env_key, n), env_params
-        )
+        if env is None:  # the host loop steps the environments and fills obs in
+            obs = jnp.zeros((n, *spec.observation_shape), spec.observation_dtype)
+            env_state = jnp.zeros((n,), jnp.int32)
+        else:
+            obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
+                jax.random.split(env_key, n), env_params
+            )
         return TrainState(
             learner=init_learner(config, network, net_key),
             replay=replay_lib.init(
@@ -142,12 +155,9 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         fresh_obs, fresh_state = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
         return where_leading(done, (fresh_state, fresh_obs), current)
 
-    def env_step(state: TrainState, key: jax.Array, actions: jax.Array, d: jax.Array):
-        """Step every environment, store the transitions, reset finished episodes."""
-        step_key, reset_key = jax.random.split(key)
-        next_obs, env_state, reward, terminated, truncated, _ = jax.vmap(
-            env.step, in_axes=(0, 0, 0, None)
-        )(jax.random.split(step_key, n), state.env_state, actions, env_params)
+    def record(state: TrainState, actions, d, reward, terminated, truncated, next_obs):
+        """Store the transitions, advance the episode statistics; returns the state with the
+        statistics of ended episodes zeroed, this step's metrics, and which episodes ended."""
         replay = replay_lib.add(
             state.replay,
             replay_lib.Transition(
@@ -168,6 +178,22 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
             episode_length=episode_length,
             mean_decision_value=episode_d_sum / episode_length[:, None],
         )
+        keep = ~done
+        state = state.replace(
+            replay=replay,
+            episode_return=episode_return * keep[:, None],
+            episode_length=episode_length * keep,
+            episode_d_sum=episode_d_sum * keep[:, None],
+        )
+        return state, metrics, done
+
+    def env_step(state: TrainState, key: jax.Array, actions: jax.Array, d: jax.Array):
+        """Step every environment, store the transitions, reset finished episodes."""
+        step_key, reset_key = jax.random.split(key)
+        next_obs, env_state, reward, terminated, truncated, _ = jax.vmap(
+            env.step, in_axes=(0, 0, 0, None)
+        )(jax.random.split(step_key, n), state.env_state, actions, env_params)
+        state, metrics, done = record(state, actions, d, reward, terminated, truncated, next_obs)
         env_state, obs = skip_unless(
             jnp.any(done),
             reset_finished,
@@ -175,16 +201,7 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
             done,
             jax.random.split(reset_key, n),
         )
-        keep = ~done
-        state = state.replace(
-            replay=replay,
-            env_state=env_state,
-            obs=obs,
-            episode_return=episode_return * keep[:, None],
-            episode_length=episode_length * keep,
-            episode_d_sum=episode_d_sum * keep[:, None],
-        )
-        return state, metrics
+        return state.replace(env_state=env_state, obs=obs), metrics
 
     def learn(state: TrainState, key: jax.Array) -> TrainState:
         """`updates_per_iteration` gradient steps, each on one shared minibatch. MODQN learns
@@ -199,21 +216,26 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         learner_state = jax.lax.fori_loop(0, updates_per_iteration, one_update, state.learner)
         return state.replace(learner=learner_state)
 
+    def learn_and_update_target(state: TrainState, key: jax.Array, t: jax.Array) -> TrainState:
+        """After the step from global step t: learn every train_period steps once warm, and
+        copy the target networks every target_update_period steps."""
+        t_next = t + n
+        learn_now = (t_next >= tc.learning_starts) & (
+            t_next // tc.train_period > t // tc.train_period
+        )
+        state = jax.lax.cond(learn_now, learn, lambda s, _: s, state, key)
+        target_now = t_next // tc.target_update_period > t // tc.target_update_period
+        return jax.lax.cond(
+            target_now, lambda s: s.replace(learner=update_target(s.learner)), lambda s: s, state
+        )
+
     def iteration(state: TrainState, t: jax.Array) -> tuple[TrainState, StepMetrics]:
         """One step of the algorithm box, for `num_envs` environments at global step t."""
         key, act_key, step_key, learn_key = jax.random.split(state.key, 4)
         state = state.replace(key=key)
         actions, d = act(state, act_key, t)
         state, metrics = env_step(state, step_key, actions, d)
-        t_next = t + n
-        learn_now = (t_next >= tc.learning_starts) & (
-            t_next // tc.train_period > t // tc.train_period
-        )
-        state = jax.lax.cond(learn_now, learn, lambda s, _: s, state, learn_key)
-        target_now = t_next // tc.target_update_period > t // tc.target_update_period
-        state = jax.lax.cond(
-            target_now, lambda s: s.replace(learner=update_target(s.learner)), lambda s: s, state
-        )
+        state = learn_and_update_target(state, learn_key, t)
         return state, metrics
 
     def run_chunk(state: TrainState, t0: jax.Array) -> tuple[TrainState, StepMetrics]:
@@ -224,7 +246,16 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         starts = tc.chunk_steps * jnp.arange(num_chunks, dtype=jnp.int32)
         return jax.lax.scan(run_chunk, init(key), starts)
 
-    return Trainer(init, run_chunk, train, iterations_per_chunk, num_chunks)
+    return Trainer(
+        init,
+        run_chunk,
+        train,
+        iterations_per_chunk,
+        num_chunks,
+        act,
+        record,
+        learn_and_update_target,
+    )
 
 
 def over_seeds(

@@ -28,13 +28,13 @@ def run_trace(
     return trace_episode(
         jax.tree.map(lambda x: x[seed_index], run.params),
         config.network,
-        check_priorities(priorities),
+        check_priorities(priorities, "priorities", run.spec.objectives if run.spec else None),
         episode=episode,
         eval_seed=config.eval.seed,
         max_steps=max_steps or config.eval.max_steps,
         use_decision_values=config.train.decision_values,
         mu_scale=config.train.mu_scale,
-        env_params=config.env.to_params(),
+        env=config.env,
     )
 
 

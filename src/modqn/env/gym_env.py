@@ -16,7 +16,7 @@ from gymnasium import spaces
 from jax import lax
 
 from modqn.env import Cleaner, EnvParams, EnvState, render_observation
-from modqn.env.constants import NUM_ACTIONS, NUM_DIRT, NUM_OBJECTIVES, OBS_SIZE
+from modqn.env.constants import NUM_ACTIONS, NUM_OBJECTIVES, OBS_SIZE
 from modqn.env.packing import pack, unpack
 from modqn.env.types import check_rules
 from modqn.env.viewer import compose_frame

@@ -5,9 +5,9 @@ Cleaner lives in `modqn.env` (its own package, split by concern); the toy enviro
 """
 
 from modqn.envs.protocol import (
+    Environment,
     EnvSpec,
     EnvSpecError,
-    Environment,
     check_same_learner_view,
     spec_from_gym,
 )

@@ -152,8 +152,21 @@ class Environment(Protocol):
     ) -> tuple[jax.Array, Any, jax.Array, jax.Array, jax.Array, dict]: ...
 
 
-def default_objective_names(count: int) -> tuple[str, ...]:
-    return tuple(f"r{i}" for i in range(count))
+# Objective names of MO-Gymnasium environments, which name none themselves (their docs do).
+KNOWN_OBJECTIVES = {
+    "deep-sea-treasure": ("treasure", "time"),
+    "minecart": ("ore1", "ore2", "fuel"),
+    "four-room": ("blue", "green", "red"),
+    "resource-gathering": ("death", "gold", "gem"),
+    "mo-mountaincar": ("time", "reverse", "forward"),
+}
+
+
+def default_objective_names(env_id: str, count: int) -> tuple[str, ...]:
+    """The names in KNOWN_OBJECTIVES for this family of ids, else r0, r1, ..."""
+    family = env_id.split("/")[-1].rsplit("-v", 1)[0]
+    known = KNOWN_OBJECTIVES.get(family, ())
+    return known if len(known) == count else tuple(f"r{i}" for i in range(count))
 
 
 def spec_from_gym(env: Any, env_id: str, max_episode_steps: int | None = None) -> EnvSpec:
@@ -182,8 +195,9 @@ def spec_from_gym(env: Any, env_id: str, max_episode_steps: int | None = None) -
         )
     image = len(single_obs.shape) == 3 and single_obs.dtype == np.uint8
     count = int(reward_space.shape[0])
-    names = tuple(getattr(env.unwrapped, "reward_names", ()) or default_objective_names(count))
-    short = tuple(n if len(n) <= 12 else n[:12] for n in names)
+    names = tuple(
+        getattr(env.unwrapped, "reward_names", ()) or default_objective_names(env_id, count)
+    )
     if max_episode_steps is None:
         max_episode_steps = getattr(getattr(env, "spec", None), "max_episode_steps", None)
     return EnvSpec(
@@ -191,7 +205,7 @@ def spec_from_gym(env: Any, env_id: str, max_episode_steps: int | None = None) -
         observation_shape=tuple(single_obs.shape) if image else (math.prod(single_obs.shape),),
         observation_dtype="uint8" if image else "float32",
         num_actions=int(single_action.n),
-        objectives=short,
+        objectives=names,
         objective_names=names,
         reward_low=tuple(np.broadcast_to(reward_space.low, (count,)).tolist()),
         reward_high=tuple(np.broadcast_to(reward_space.high, (count,)).tolist()),
