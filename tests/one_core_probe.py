@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from modqn.config import Config
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.learner import init_learner, make_update
 from modqn.networks import make_network
 from modqn.replay import Transition
@@ -21,7 +22,7 @@ SEEDS = 2
 def update_digest() -> str:
     """sha256 of every parameter and metric after one update, to the last bit."""
     config = Config.smoke()
-    network = make_network(config.network)
+    network = make_network(config.network, CLEANER_SPEC)
     init = jax.vmap(functools.partial(init_learner, config, network))
     state = jax.jit(init)(jax.random.split(jax.random.key(0), SEEDS))
     rng = np.random.default_rng(0)

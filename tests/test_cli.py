@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from modqn.cli import main, parse_priorities
-from modqn.config import PAPER_PRIORITY_SETS, ConfigError
+from modqn.config import ConfigError
+from modqn.paper_results import PAPER_PRIORITY_SETS
 
 
 def test_importing_modqn_leaves_jax_to_be_configured():

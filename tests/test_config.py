@@ -9,7 +9,6 @@ import pytest
 
 from modqn.config import (
     INT32_MAX,
-    PAPER_PRIORITY_SETS,
     Config,
     ConfigError,
     EnvConfig,
@@ -19,6 +18,8 @@ from modqn.config import (
     check_count,
     check_priorities,
 )
+from modqn.env.cleaner import CLEANER_SPEC
+from modqn.paper_results import PAPER_PRIORITY_SETS
 
 
 @pytest.mark.parametrize(
@@ -31,20 +32,16 @@ from modqn.config import (
         ({"epsilon_start": 1.5}, "train.epsilon_start"),
         ({"epsilon_end": -0.1}, "train.epsilon_end"),
         ({"priorities": (1.0, -1.0, 1.0)}, "train.priorities"),
-        ({"priorities": (1.0, 1.0)}, "train.priorities"),
         ({"total_steps": 15_000, "chunk_steps": 10_000}, "train.total_steps"),
         ({"num_envs": 3}, "train.num_envs"),
         ({"grad_clip": "per_layer"}, "train.grad_clip"),
         ({"decision_value_losses": "never"}, "train.decision_value_losses"),
         ({"seed_layout": "pmap"}, "train.seed_layout"),
-        ({"frozen": ("ca", "xx")}, "train.frozen"),
         ({"frozen": ("fc", "fc")}, "train.frozen"),
-        ({"frozen": ("ca", "fc", "rg")}, "train.frozen"),
         ({"frozen": "ca"}, "train.frozen"),
         ({"init_modules": "ca=runs/a"}, "train.init_modules"),
         ({"init_modules": ("fc",)}, "train.init_modules"),
         ({"init_modules": ("fc=",)}, "train.init_modules"),
-        ({"init_modules": ("xx=runs/a",)}, "train.init_modules"),
         ({"init_modules": ("fc=runs/a", "fc=runs/b")}, "train.init_modules"),
         ({"adam_eps": 0.0}, "train.adam_eps"),
         ({"adam_eps": -1.0}, "train.adam_eps"),
@@ -142,10 +139,27 @@ def test_a_config_written_before_seed_layout_keeps_its_seeds_vmapped():
     assert Config.from_dict(data).train.seed_layout == "vmap"
 
 
+@pytest.mark.parametrize(
+    ("overrides", "field", "message"),
+    [
+        ({"priorities": (1.0, 1.0)}, "train.priorities", r"expected 3 weights \(ca, fc, rg\)"),
+        ({"frozen": ("ca", "xx")}, "train.frozen", "unknown objective 'xx', use ca, fc, rg"),
+        ({"frozen": ("ca", "fc", "rg")}, "train.frozen", "every module of cleaner-v0 is frozen"),
+        ({"init_modules": ("xx=runs/a",)}, "train.init_modules", "unknown objective 'xx'"),
+    ],
+)
+def test_what_a_config_says_of_objectives_is_checked_against_the_env(overrides, field, message):
+    config = Config(train=dataclasses.replace(TrainConfig(), **overrides))
+    with pytest.raises(ConfigError, match=f"{field}: {message}"):
+        config.check_for(CLEANER_SPEC)
+
+
 def test_check_priorities():
     assert check_priorities([1, 0, 0.5]) == (1.0, 0.0, 0.5)
     assert len(PAPER_PRIORITY_SETS) == 10 and PAPER_PRIORITY_SETS[0] == (1.0, 1.0, 1.0)
-    for bad, message in [([1, 1], "expected 3"), ([1, -1, 0], "non-negative"), (["a"], "numbers")]:
+    with pytest.raises(ConfigError, match=r"expected 3 weights \(ca, fc, rg\)"):
+        check_priorities([1, 1], objectives=CLEANER_SPEC.objectives)
+    for bad, message in [([1, -1, 0], "non-negative"), (["a"], "numbers"), ([], "none")]:
         with pytest.raises(ConfigError, match=message):
             check_priorities(bad)
     # Finite as a Python float, 1e39 is inf in float32 (inf * 0 = NaN in q_sigma).
@@ -165,7 +179,7 @@ def test_modules_are_frozen_or_loaded_only_with_separate_trunks():
 
 
 def test_module_fields_round_trip_and_default_in_older_configs():
-    assert TrainConfig(frozen=("rg", "ca")).frozen == ("ca", "rg")  # one program, either order
+    assert TrainConfig(frozen=("rg", "ca")).frozen == ("rg", "ca")
     train = dataclasses.replace(TrainConfig(), frozen=("ca", "fc"), init_modules=("ca=runs/a",))
     config = Config(train=train)
     assert Config.from_dict(json.loads(config.to_json())) == config

@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError
+from modqn.config import Config, ConfigError
 from modqn.env import Cleaner
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.evaluation import (
     _evaluate_jit,
     episode_keys,
@@ -15,9 +16,10 @@ from modqn.evaluation import (
     trace_episode,
 )
 from modqn.networks import make_network
+from modqn.paper_results import PAPER_PRIORITY_SETS
 
 CONFIG = Config.smoke()
-NET = make_network(CONFIG.network)
+NET = make_network(CONFIG.network, CLEANER_SPEC)
 # The reproduction test's programs: the smoke preset's evaluation length, its episodes and
 # the paper's priority sets, (1, 1, 1) first and (1, 0, 0) second. The batched evaluation,
 # the (1, 0, 0) one, the random baseline and the (1, 1, 1) trace compile once for both files.

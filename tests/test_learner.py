@@ -11,6 +11,7 @@ import optax
 import pytest
 
 from modqn.config import Config, NetworkConfig, TrainConfig
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.learner import (
     clip_by_tensor_norm,
     init_learner,
@@ -41,7 +42,7 @@ def _batch(seed, batch=CONFIG.train.batch_size):
 
 
 def _setup(config=CONFIG):
-    network = make_network(config.network)
+    network = make_network(config.network, CLEANER_SPEC)
     state = jax.jit(functools.partial(init_learner, config, network))(jax.random.key(0))
     return network, state, make_update(config, network)
 
@@ -173,7 +174,7 @@ def test_optimizer_clips_as_configured(grad_clip):
     train = dataclasses.replace(
         CONFIG.train, learning_rate=lr, adam_eps=eps, max_grad_norm=10.0, grad_clip=grad_clip
     )
-    optimizer = make_optimizer(CONFIG.replace(train=train))
+    optimizer = make_optimizer(CONFIG.replace(train=train), CLEANER_SPEC.objectives)
     params = {"big": jnp.zeros(2), "small": jnp.zeros(2)}
     grads = {"big": jnp.array([12.0, 16.0]), "small": jnp.array([3.0, 4.0])}  # norms 20, 5
     updates, _ = optimizer.update(grads, optimizer.init(params), params)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from modqn.config import NetworkConfig, TrainConfig
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.losses import (
     coupled_reward,
     decision_reward,
@@ -107,7 +108,7 @@ def test_coupling_enters_q_loss_not_decision_loss():
 
 
 def test_scaling_loss_gradient_skips_decision_value_head():
-    network = make_network(NetworkConfig(padding="VALID", hidden=8, conv="flax"))
+    network = make_network(NetworkConfig(padding="VALID", hidden=8, conv="flax"), CLEANER_SPEC)
     params = jax.jit(network.init)(jax.random.key(0))
     obs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (4, 50, 50, 1), dtype=np.uint8))
 

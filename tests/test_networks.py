@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from modqn.config import NetworkConfig
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.networks import (
     ObjectiveNetwork,
+    Torso,
     count_flops,
     count_update_flops,
     feature_map_sizes,
@@ -30,7 +32,7 @@ def _network(
     config = NetworkConfig(
         padding=padding, hidden=hidden, trunk=trunk, layout=layout, conv=conv, border=border
     )
-    return _Jitted(make_network(config))
+    return _Jitted(make_network(config, CLEANER_SPEC))
 
 
 class _Jitted:
@@ -111,10 +113,10 @@ def test_param_format():
 )
 def test_auto_layout_and_conv_per_backend_and_view(padding, border, backend, layout, conv):
     config = NetworkConfig(padding=padding, border=border)
-    network = make_network(config, backend=backend)
+    network = make_network(config, CLEANER_SPEC, backend=backend)
     assert (network.layout, network.conv) == (layout, conv)
     # A choice made by hand is kept.
-    chosen = make_network(dataclasses.replace(config, conv="im2col"), backend=backend)
+    chosen = make_network(dataclasses.replace(config, conv="im2col"), CLEANER_SPEC, backend=backend)
     assert chosen.conv == "im2col"
 
 
@@ -245,7 +247,7 @@ def test_input_scaled_to_unit_interval():
     white = network.apply(params, jnp.full((1, 50, 50, 1), 255, jnp.uint8))
     assert np.allclose(black.q, 0.0) and np.allclose(black.decision_value, 0.0)
     # 255 is exactly 1.0: each objective's module applied to an all-ones float input.
-    module = ObjectiveNetwork("VALID", network.network.conv, 16, 3)
+    module = ObjectiveNetwork(Torso("VALID", network.network.conv), 16, 3)
     ones = jnp.ones((1, 50, 50, 1), jnp.float32)
     for i in range(3):
         q, decision_value = jax.jit(module.apply)({"params": params[i]["network"]}, ones)
@@ -267,7 +269,7 @@ def test_flop_counts():
 
 @pytest.mark.parametrize("trunk", ["separate", "shared"])
 def test_init_has_flaxs_lecun_normal_kernels_and_zero_biases(trunk):
-    net = make_network(NetworkConfig(padding="VALID", hidden=64, trunk=trunk))
+    net = make_network(NetworkConfig(padding="VALID", hidden=64, trunk=trunk), CLEANER_SPEC)
     ours = jax.jit(net.init)(jax.random.key(0))
     reference = net._objective_module() if trunk == "separate" else net._torso()
     obs = jnp.zeros((1, 50, 50, 1))
@@ -305,7 +307,7 @@ def test_update_flop_count_matches_xlas_own(network):
     from modqn.learner import init_learner, make_update
 
     config = Config(network=dataclasses.replace(network, conv="flax"))
-    net = make_network(config.network)
+    net = make_network(config.network, CLEANER_SPEC)
     state = jax.jit(functools.partial(init_learner, config, net))(jax.random.key(0))
     lowered = jax.jit(make_update(config, net)).lower(state, _batch(jax.random.key(1), 32))
     ours = count_update_flops(config.network, 32)

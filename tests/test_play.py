@@ -8,6 +8,7 @@ import pytest
 
 from modqn.checkpoint import Run
 from modqn.config import Config
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.networks import make_network
 from modqn.play import PlayError, PlaySession, check_display, play
 
@@ -15,9 +16,9 @@ CONFIG = Config.smoke()
 
 
 def fake_run():
-    net = make_network(CONFIG.network)
+    net = make_network(CONFIG.network, CLEANER_SPEC)
     params = jax.jit(jax.vmap(net.init))(jax.random.split(jax.random.key(5), 1))
-    return Run(Path("x"), CONFIG, (0,), params, "best")
+    return Run(Path("x"), CONFIG, (0,), params, "best", spec=CLEANER_SPEC)
 
 
 def test_headless_gives_a_clear_error(monkeypatch):
@@ -73,7 +74,7 @@ def test_the_session_plays_the_evaluations_episode_under_unchanged_priorities():
         max_steps=60,
         use_decision_values=config.train.decision_values,
         mu_scale=config.train.mu_scale,
-        env_params=config.env.to_params(),
+        env=config.env,
     )
     session = PlaySession(run, priorities=priorities)
     positions, dirt = [], []

@@ -19,7 +19,9 @@ from modqn.plots import (
     smooth,
     training_curves_figure,
 )
-from modqn.runner import METRIC_COLUMNS
+from modqn.runner import metric_columns
+
+METRIC_COLUMNS = metric_columns(("ca", "fc", "rg"))
 
 
 def _write_metrics(path, rows):
@@ -139,7 +141,9 @@ def _per_model():
 def test_priority_sets_figure_draws_each_variants_mean_spread_paper_and_random():
     sets = np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]])
     paper = {"MODQN-DV": np.array([[-5.0, 6.0, 7.0, 8.0], [1.0, 2.0, 3.0, 6.0]])}
-    fig = priority_sets_figure(_per_model(), sets, paper, random=(-9.0, 1.0, -2.0, -10.0))
+    fig = priority_sets_figure(
+        _per_model(), sets, paper, random=(-9.0, 1.0, -2.0, -10.0), objectives=("ca", "fc", "rg")
+    )
     axes = fig.axes
     assert [ax.get_ylabel() for ax in axes] == ["ca", "fc", "rg", "total"]
     # Means over the models; the total is each model's sum, then averaged: DV set 0 is

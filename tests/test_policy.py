@@ -11,12 +11,13 @@ import pytest
 import modqn  # noqa: F401  (registers cleaner-v0)
 from modqn.checkpoint import Run
 from modqn.config import Config, ConfigError
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.networks import make_network
 from modqn.policy import MODQNPolicy
 from modqn.scalarization import q_sigma
 
 CONFIG = Config.smoke()
-NET = make_network(CONFIG.network)
+NET = make_network(CONFIG.network, CLEANER_SPEC)
 PARAMS = jax.jit(jax.vmap(NET.init))(jax.random.split(jax.random.key(3), 2))  # [S = 2, ...]
 _apply = jax.jit(NET.apply)
 
@@ -30,7 +31,7 @@ def reference_action(params, obs, w, use_dv=True):
 def test_drives_the_gymnasium_env():
     env = gymnasium.make("cleaner-v0")
     obs, _ = env.reset(seed=0)
-    run = Run(Path("x"), CONFIG, (0, 1), PARAMS, "best")
+    run = Run(Path("x"), CONFIG, (0, 1), PARAMS, "best", spec=CLEANER_SPEC)
     policy = MODQNPolicy(run, seed_index=1, mu_scale=0.0)
     seed1 = jax.tree.map(lambda x: x[1], PARAMS)
     for _ in range(5):
@@ -56,7 +57,9 @@ def test_batched_act_and_variants():
     )
     picked = {}
     for use_dv in (True, False):
-        policy = MODQNPolicy(single, CONFIG.network, use_decision_values=use_dv, mu_scale=0.0)
+        policy = MODQNPolicy(
+            single, CONFIG.network, use_decision_values=use_dv, mu_scale=0.0, spec=CLEANER_SPEC
+        )
         picked[use_dv] = policy.act(obs, weights)
         pairs = zip(obs, weights, strict=True)
         expected = [reference_action(single, o, w, use_dv) for o, w in pairs]
@@ -67,7 +70,7 @@ def test_batched_act_and_variants():
 
 
 def test_bad_inputs():
-    policy = MODQNPolicy(PARAMS, CONFIG.network)
+    policy = MODQNPolicy(PARAMS, CONFIG.network, spec=CLEANER_SPEC)
     obs = np.zeros((50, 50, 1), np.uint8)
     with pytest.raises(ConfigError, match="expected 3 weights"):
         policy.eval(obs, [1, 1])
@@ -77,7 +80,7 @@ def test_bad_inputs():
         policy.act(obs, [1, 1, 1])
     # A float image (say scaled to [0, 1]) is not cast to an almost black one.
     for bad in (obs[None] / 255.0, np.full((1, 50, 50, 1), 256, np.int32)):
-        with pytest.raises(ValueError, match="obs: expected Cleaner's uint8 images"):
+        with pytest.raises(ValueError, match="obs: expected cleaner-v0's uint8 images"):
             policy.act(bad, [1, 1, 1])
     in_range = np.full((1, 50, 50, 1), 200, np.int64)
     np.testing.assert_array_equal(
@@ -89,6 +92,6 @@ def test_bad_inputs():
     with pytest.raises(ConfigError, match="must be at most 1e"):
         policy.eval(obs, [1e39, 0, 0])  # inf in float32, and inf * 0 a NaN in q_sigma
     with pytest.raises(ConfigError, match="seed_index"):
-        MODQNPolicy(PARAMS, CONFIG.network, seed_index=2)
+        MODQNPolicy(PARAMS, CONFIG.network, seed_index=2, spec=CLEANER_SPEC)
     with pytest.raises(ConfigError, match="network_config"):
         MODQNPolicy(PARAMS)

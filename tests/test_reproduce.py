@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from modqn.checkpoint import RunError, RunWarning
-from modqn.config import PAPER_PRIORITY_SETS, ConfigError
+from modqn.config import ConfigError
+from modqn.paper_results import PAPER_PRIORITY_SETS
 from modqn.plots import read_metrics
 from modqn.reporting import Table, headline_counts
 from modqn.reproduce import print_results, random_lines, reproduce
@@ -178,7 +179,9 @@ def test_module_swap_takes_the_other_runs_module(reproduced):
     assert out["swaps"] == {"fc": str(reproduced / "nodv")}  # the output says what played
     # The numbers are the explicitly swapped run's, not the run's own.
     sets = np.array(PAPER_PRIORITY_SETS)
-    explicit = summarise(evaluate_loaded([swapped], sets, episodes=2)[0].returns[0], sets)
+    explicit = summarise(
+        evaluate_loaded([swapped], sets, episodes=2)[0].returns[0], sets, ("ca", "fc", "rg")
+    )
     assert out["variants"]["dv"] == explicit
     own = evaluate_runs([reproduced / "dv"], episodes=2, json=True)
     assert own["variants"]["dv"][0] != explicit[0]  # fc's module plays at (1, 1, 1)

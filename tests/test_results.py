@@ -7,7 +7,10 @@ tests/test_cli.py.
 import numpy as np
 import pytest
 
-from modqn.config import PAPER_PRIORITY_SETS, Config, ConfigError, EnvConfig
+from modqn.config import Config, ConfigError, EnvConfig
+from modqn.env.cleaner import CLEANER_SPEC
+from modqn.envs import make
+from modqn.paper_results import PAPER_PRIORITY_SETS
 from modqn.results import (
     evaluate_loaded,
     models_beating_random,
@@ -28,12 +31,27 @@ def test_priority_sets_are_the_papers_one_vector_or_a_list():
 
 
 def test_bad_priority_sets_are_named():
-    with pytest.raises(ConfigError, match="priority_sets: unknown 'papers', expected 'paper'"):
+    unknown = "priority_sets: unknown 'papers', expected default, paper or family"
+    with pytest.raises(ConfigError, match=unknown):
         resolve_priority_sets(priority_sets="papers")
     with pytest.raises(ConfigError, match=r"priority_sets\[1\]: must be non-negative"):
         resolve_priority_sets(priority_sets=[[1, 0, 0], [1, -1, 0]])
-    with pytest.raises(ConfigError, match="priorities: expected 3 weights"):
-        resolve_priority_sets([1, 1])
+    with pytest.raises(ConfigError, match=r"priorities: expected 3 weights \(ca, fc, rg\)"):
+        resolve_priority_sets([1, 1], spec=CLEANER_SPEC)
+    with pytest.raises(ConfigError, match="the paper's sets weigh ca, fc, rg; grid-v0 has tl"):
+        resolve_priority_sets(priority_sets="paper", spec=make(EnvConfig(id="grid-v0")).spec)
+
+
+def test_the_default_priority_family_has_the_centre_corners_and_pairwise_mixes():
+    grid = make(EnvConfig(id="grid-v0")).spec  # 3 objectives: 1 + 3 + 3 sets
+    family = resolve_priority_sets(spec=grid)
+    np.testing.assert_array_equal(
+        family,
+        [[1, 1, 1], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]],
+    )
+    corridor = make(EnvConfig(id="corridor-v0")).spec  # 2 objectives: no mix beside the centre
+    np.testing.assert_array_equal(resolve_priority_sets(spec=corridor), [[1, 1], [1, 0], [0, 1]])
+    np.testing.assert_array_equal(resolve_priority_sets(spec=CLEANER_SPEC), PAPER_PRIORITY_SETS)
 
 
 def _returns() -> np.ndarray:
@@ -47,7 +65,7 @@ def _returns() -> np.ndarray:
 
 
 def test_summarise_means_over_episodes_then_models_and_spreads_over_models():
-    rows = summarise(_returns(), np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]]))
+    rows = summarise(_returns(), np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]]), ("ca", "fc", "rg"))
     first, second = rows
     assert first["priorities"] == [1.0, 1.0, 1.0]
     assert (first["ca"], first["fc"], first["rg"], first["total"]) == (-2.0, 4.5, 1.0, 3.5)
@@ -70,14 +88,16 @@ def test_models_beating_random_count_strictly_above_per_set_and_objective():
 
 
 def test_the_tables_print_each_cell(capsys):
-    rows = summarise(_returns(), np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]]))
-    print_summary("MODQN-DV", rows)
+    rows = summarise(_returns(), np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]]), ("ca", "fc", "rg"))
+    print_summary("MODQN-DV", rows, ("ca", "fc", "rg"))
     out = capsys.readouterr().out
     assert "MODQN-DV" in out
     for cell in ("-2.0 ± 1.0", "4.5 ± 1.5", "1.0 ± 0.0", "3.5 ± 0.5", "0, 1, 0"):
         assert cell in out, cell
     per_model = {"dv": _returns().mean(axis=2)}
-    print_against_random(per_model, np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]]), (-3, 3, 1, 1))
+    print_against_random(
+        per_model, np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 0.0]]), (-3, 3, 1, 1), ("ca", "fc", "rg")
+    )
     out = capsys.readouterr().out
     assert "ca -3.0, fc 3.0, rg 1.0, total 1.0" in " ".join(out.split())
     assert out.count("2 of 2") == 1 and out.count("1 of 2") == 2 and out.count("0 of 2") == 3

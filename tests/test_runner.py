@@ -14,6 +14,7 @@ import pytest
 
 from modqn.checkpoint import RUN_FORMAT, RunError, RunWarning, load_run
 from modqn.config import Config, ConfigError, EvalConfig, NetworkConfig
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.runner import read_metrics, select_best, train_run
 from modqn.train import make_train
 
@@ -414,13 +415,13 @@ def test_a_one_seed_run_lends_its_module_to_every_seed(full_run, monkeypatch):
         two, seeds=(0,), params=jax.tree.map(lambda x: np.asarray(x)[1:], two.params)
     )
     monkeypatch.setattr(checkpoint, "load_run", lambda path, which="best": one)
-    modules = checkpoint.load_modules({"fc": "one-seed-run"}, num_seeds=3)
+    modules = checkpoint.load_modules({"fc": "one-seed-run"}, 3, CLEANER_SPEC)
     assert list(modules) == [1]
     for lent, own in zip(_leaves(modules[1]), _leaves(one.params[1]), strict=True):
         assert lent.shape == (3, *own.shape[1:])
         np.testing.assert_array_equal(lent, np.repeat(own, 3, axis=0))
     with pytest.raises(ConfigError, match="--swap: unknown objective 'xx'"):
-        checkpoint.load_modules({"xx": "one-seed-run"}, num_seeds=3)
+        checkpoint.load_modules({"xx": "one-seed-run"}, 3, CLEANER_SPEC)
 
 
 def test_a_frozen_module_without_decision_values_in_a_dv_agent_is_said(full_run, monkeypatch):

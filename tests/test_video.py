@@ -9,6 +9,7 @@ from PIL import Image
 
 from modqn.checkpoint import Run
 from modqn.config import Config, ConfigError
+from modqn.env.cleaner import CLEANER_SPEC
 from modqn.networks import make_network
 from modqn.video import render_episode, run_trace, trace_frames, write_video
 
@@ -16,9 +17,9 @@ CONFIG = Config.smoke()
 
 
 def fake_run():
-    net = make_network(CONFIG.network)
+    net = make_network(CONFIG.network, CLEANER_SPEC)
     params = jax.jit(jax.vmap(net.init))(jax.random.split(jax.random.key(2), 2))
-    return Run(Path("x"), CONFIG, (0, 1), params, "best")
+    return Run(Path("x"), CONFIG, (0, 1), params, "best", spec=CLEANER_SPEC)
 
 
 def test_short_gif_has_expected_frames_and_size(tmp_path):

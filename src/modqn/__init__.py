@@ -1,4 +1,20 @@
-"""Modular multi-objective deep RL with decision values, and the Cleaner benchmark."""
+"""Modular multi-objective deep RL with decision values, and the Cleaner benchmark.
+
+`modqn.train(config, env=..., out=...)` trains a run folder and returns the run;
+`modqn.load(run_dir)` returns its policy (`modqn.api`).
+"""
+
+__all__ = ["load", "train"]
+
+
+def __getattr__(name: str):
+    """`modqn.train` and `modqn.load`, imported on first use (so that `import modqn`, which
+    registers cleaner-v0, stays light)."""
+    if name in __all__:
+        from modqn import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'modqn' has no attribute {name!r}")
 
 
 def _register_envs() -> None:

@@ -416,16 +416,14 @@ def load_modules(
     acting_on_decision_values: Collection[str] = (),
 ) -> dict[int, Any]:
     """{objective: run folder} -> {objective index: that run's module params [num_seeds, ...]}.
-
     Seed i gets the module of the other run's seed i; a run of one seed lends its module to
     every seed. The other run's environment must match `spec` (observations, actions and
-    objectives: `check_same_learner_view`). `flag` names the option in error messages. `view` (`NetworkConfig.view`), when
-    given, must be the other run's: a module reads the view as it was trained to, and two
-    borders can give the same parameter shapes. `acting_on_decision_values` names the
-    objectives whose module goes into a MODQN-DV agent to act as loaded (swapped in, or
-    frozen): such a module from a run that learned no decision values (MODQN) is allowed, and
-    said, since its decision value comes from an untrained head.
-    """
+    objectives: `check_same_learner_view`). `flag` names the option in error messages. `view`
+    (`NetworkConfig.view`), when given, must be the other run's: a module reads the view as it
+    was trained to, and two borders can give the same parameter shapes.
+    `acting_on_decision_values` names the objectives whose module goes into a MODQN-DV agent to
+    act as loaded (swapped in, or frozen): such a module from a run that learned no decision
+    values (MODQN) is allowed, and said, since its decision value comes from an untrained head."""
     import jax.numpy as jnp
 
     check_objectives(sources, flag, spec.objectives)

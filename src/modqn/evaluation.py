@@ -62,7 +62,7 @@ class _Carry(NamedTuple):
 
 
 @functools.lru_cache(maxsize=16)
-def bound_env(env_config: EnvConfig = EnvConfig()) -> BoundEnv:
+def bound_env(env_config: EnvConfig) -> BoundEnv:
     """The JAX environment of `env_config`, made once, so that jitted programs keyed on it
     are compiled once."""
     return make_env(env_config)

@@ -141,11 +141,12 @@ def priority_sets_figure(
     random=None,
     objectives=None,
 ):
-    """One panel per objective (`objectives`: the env's short names) and one for the total: each variant's mean per-episode return
-    under each priority set as a bar (per_model: label -> [M, P, O] per-model means; the bar is
-    the mean over models, its error bar their standard deviation), the paper's figure for the
-    same label as a diamond on the bar (paper: label -> [P, 4] with the total), and a uniformly
-    random policy's return as a dashed line (random: one per objective[, total])."""
+    """One panel per objective (`objectives`: the env's short names) and one for the total: each
+    variant's mean per-episode return under each priority set as a bar (per_model: label -> [M,
+    P, O] per-model means; the bar is the mean over models, its error bar their standard
+    deviation), the paper's figure for the same label as a diamond on the bar (paper: label ->
+    [P, 4] with the total), and a uniformly random policy's return as a dashed line (random: one
+    per objective[, total])."""
     sets = np.asarray(priority_sets)
     objectives = _objective_names(sets.shape[1], objectives)
     names = [*objectives, "total"]

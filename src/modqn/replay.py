@@ -1,9 +1,10 @@
 """Jittable circular replay memory shared by all objectives (section "MODQN-DV implementation").
 
 Each slot holds obs_tm1 and obs_t explicitly, in the environment's observation dtype. That
-doubles observation memory (for Cleaner, 10,000 slots x 2 x 2,500 bytes = 50 MB per seed) but is correct without bookkeeping at episode ends and with
-several environments writing interleaved; storing next observations by index would need
-per-env rings and care at resets, which is not worth 25 MB per seed.
+doubles observation memory (for Cleaner, 10,000 slots x 2 x 2,500 bytes = 50 MB per seed)
+but is correct without bookkeeping at episode ends and with several environments writing
+interleaved; storing next observations by index would need per-env rings and care at
+resets, which is not worth 25 MB per seed.
 Rewards are stored plain, one per objective: the coupled reward of the Q losses and the
 decision reward |r_i| are derived in `modqn.losses`, so both views stay available.
 """

@@ -81,7 +81,8 @@ def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[Ev
                 f"{run.path}: its eval seed/max_steps differ from {runs[0].path}: the runs "
                 "would not play the same layouts"
             )
-        if run.config.env != runs[0].config.env or run.spec != runs[0].spec:
+        same_spec = getattr(run, "spec", None) == getattr(runs[0], "spec", None)
+        if run.config.env != runs[0].config.env or not same_spec:
             raise ConfigError(
                 f"{run.path}: its environment ({run.config.env}) differs from {runs[0].path}'s "
                 f"({runs[0].config.env}): the runs would not play the same episodes"

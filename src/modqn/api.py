@@ -1,0 +1,50 @@
+"""The Python API: `modqn.train` a run folder on any environment, `modqn.load` its policy."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from modqn.checkpoint import Run, load_run
+from modqn.config import Config
+from modqn.envs import bind, register
+from modqn.policy import MODQNPolicy
+
+
+def train(
+    config: Config | None = None,
+    env: Any = None,
+    out: Path | str = "runs/api",
+    seeds: int = 1,
+    seed: int = 0,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = False,
+) -> Run:
+    """Train MODQN-DV (or MODQN, `config.train.decision_values=False`) into the run folder
+    `out` and return the run, loaded at its best checkpoint.
+
+    `env`: None (the environment `config.env.id` names), an id (a JAX environment, or any
+    Gymnasium / MO-Gymnasium id, which trains through the host loop), or a JAX environment
+    object of the protocol (`modqn.envs.protocol`), registered under its spec's id so that the
+    run can be loaded in this process (register it again in another: `modqn.envs.register`).
+    """
+    config = config or Config.quick()
+    if isinstance(env, str):
+        config = config.replace(env=dataclasses.replace(config.env, id=env))
+    elif env is not None:
+        bound = bind(env)
+        register(bound.spec.id, lambda _config, bound=bound: (bound.env, bound.params))
+        config = config.replace(env=dataclasses.replace(config.env, id=bound.spec.id))
+    from modqn.runner import train_run
+
+    path = train_run(config, Path(out), seeds, seed, resume, force, progress)
+    return load_run(path)
+
+
+def load(run_dir: Path | str | Run, which: str = "best", seed_index: int = 0) -> MODQNPolicy:
+    """The greedy policy of one seed of a trained run: `eval(obs, w)`, `act(obs[B], w)`,
+    `last_decision_values` and `gamma`, as MORL-Baselines' `eval_mo` expects."""
+    run = run_dir if isinstance(run_dir, Run) else load_run(Path(run_dir), which=which)
+    return MODQNPolicy(run, seed_index=seed_index)
