@@ -17,9 +17,9 @@ import orbax.checkpoint as ocp
 
 from modqn.checkpoint import CheckpointStore
 from modqn.config import Config
+from modqn.loop import seed_keys
 from modqn.packed import pack_tree
 from modqn.runner import compiled_trainer
-from modqn.train import seed_keys
 
 
 def _per_array_save(manager, step, state, params, meta) -> None:

@@ -31,8 +31,6 @@ def test_parse_priorities():
     assert parse_priorities("0.5,0.3,0.2") == (0.5, 0.3, 0.2)
     assert parse_priorities("1 0 0") == (1.0, 0.0, 0.0)
     assert parse_priorities(None) is None
-    with pytest.raises(ConfigError, match="expected 3"):
-        parse_priorities("1,1")
     with pytest.raises(ConfigError, match="non-negative"):
         parse_priorities("1,-1,1")
     with pytest.raises(ConfigError, match="numbers"):

@@ -15,8 +15,8 @@ import pytest
 from modqn.checkpoint import RUN_FORMAT, RunError, RunWarning, load_run
 from modqn.config import Config, ConfigError, EvalConfig, NetworkConfig
 from modqn.env.cleaner import CLEANER_SPEC
+from modqn.loop import make_train
 from modqn.runner import read_metrics, select_best, train_run
-from modqn.train import make_train
 
 # The smoke preset with 2 seeds: the same compiled training program as the CLI and
 # reproduction tests, compiled once per session (tests/conftest.py).
@@ -346,8 +346,8 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(
     full_run, tmp_path, monkeypatch
 ):
     import modqn.checkpoint as checkpoint
+    from modqn.loop import seed_keys
     from modqn.runner import compiled_trainer, initial_modules, with_modules
-    from modqn.train import seed_keys
 
     config = _adding_rg(full_run)
     out = train_run(config, tmp_path / "added", seeds=2, progress=False)

@@ -9,6 +9,7 @@ from typing import Any
 from modqn.checkpoint import Run, load_run
 from modqn.config import Config
 from modqn.envs import bind, register
+from modqn.envs.registry import Fixed
 from modqn.policy import MODQNPolicy
 
 
@@ -27,15 +28,16 @@ def train(
 
     `env`: None (the environment `config.env.id` names), an id (a JAX environment, or any
     Gymnasium / MO-Gymnasium id, which trains through the host loop), or a JAX environment
-    object of the protocol (`modqn.envs.protocol`), registered under its spec's id so that the
-    run can be loaded in this process (register it again in another: `modqn.envs.register`).
+    object of the protocol (`modqn.envs.protocol`), registered under its spec's id, which must
+    be its own, so that the run can be loaded in this process (in another, register it again:
+    `modqn.envs.register(id, modqn.envs.registry.Fixed(env, params))`).
     """
     config = config or Config.quick()
     if isinstance(env, str):
         config = config.replace(env=dataclasses.replace(config.env, id=env))
     elif env is not None:
         bound = bind(env)
-        register(bound.spec.id, lambda _config, bound=bound: (bound.env, bound.params))
+        register(bound.spec.id, Fixed(bound.env, bound.params))
         config = config.replace(env=dataclasses.replace(config.env, id=bound.spec.id))
     from modqn.runner import train_run
 

@@ -357,12 +357,13 @@ def main(argv: list[str] | None = None) -> int:
 
     use_one_core_xla_flags()  # before anything starts JAX's backend
     from modqn.checkpoint import RunError, RunWarning
+    from modqn.envs import EnvSpecError
     from modqn.play import PlayError
 
     warnings.showwarning, default_show = _one_line_warnings(RunWarning)
     try:
         HANDLERS[command](rest)
-    except (ConfigError, RunError, PlayError, WorkerError) as error:
+    except (ConfigError, EnvSpecError, RunError, PlayError, WorkerError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
     except (Interrupted, KeyboardInterrupt) as interrupted:

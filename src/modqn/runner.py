@@ -30,7 +30,7 @@ from modqn.config import (
 from modqn.envs import EnvSpec, is_jax_env
 from modqn.envs import make as make_env
 from modqn.lock import LOCK_NAME, check_not_in_use, hold_run
-from modqn.train import StepMetrics, make_train, over_seeds, seed_keys
+from modqn.loop import StepMetrics, make_train, over_seeds, seed_keys
 from modqn.tree import committed, where_leading
 
 PLOT_EVERY_S = 300.0

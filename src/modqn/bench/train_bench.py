@@ -186,7 +186,7 @@ def loop_timer(
     returns a function that times the next chunk, in whole-loop environment steps per second
     per seed (acting, env, replay, updates), past the warm-up so that every `train_period`
     steps include a gradient update. Each call goes on from where the last one ended."""
-    from modqn.train import make_train, over_seeds, seed_keys
+    from modqn.loop import make_train, over_seeds, seed_keys
 
     train = dataclasses.replace(
         config.train,

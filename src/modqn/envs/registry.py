@@ -8,6 +8,7 @@ with its parameters and spec. A factory takes the run's `EnvConfig` and returns
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -27,8 +28,26 @@ class BoundEnv(NamedTuple):
 
 
 def register(env_id: str, factory: Factory) -> None:
-    """Make `env_id` a JAX environment id (`modqn train --env env_id`)."""
+    """Make `env_id` a JAX environment id (`modqn train --env env_id`). An id names one
+    environment: registering another factory under a taken id is refused (compiled programs
+    and run folders are keyed on the id)."""
+    if _JAX_ENVS.get(env_id, factory) != factory:
+        raise EnvSpecError(
+            f"env.id: {env_id!r} is registered already, to another environment; give yours "
+            "an id of its own (its spec's id)"
+        )
     _JAX_ENVS[env_id] = factory
+
+
+@dataclasses.dataclass(frozen=True)
+class Fixed:
+    """A factory that returns one environment object and its params, whatever the config."""
+
+    env: Any
+    params: Any
+
+    def __call__(self, env_config: Any) -> tuple[Any, Any]:
+        return self.env, self.params
 
 
 def registered() -> tuple[str, ...]:

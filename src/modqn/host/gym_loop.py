@@ -1,7 +1,7 @@
 """The host loop: MODQN(-DV) on Gymnasium / MO-Gymnasium environments, in CleanRL's shape.
 
 The environments are NumPy code, so they step in Python; acting, storing and learning are the
-jitted loop's own pieces (`modqn.train.make_train` without an env: the same replay memory,
+jitted loop's own pieces (`modqn.loop.make_train` without an env: the same replay memory,
 update, target schedule and exploration), jitted over the seeds. `host_trainer` gives the
 runner the same `init(keys)` and `run_chunk(states, t0)` as the jitted loop, so run folders,
 checkpoints, resume, metrics and progress are the same code.
@@ -21,7 +21,7 @@ import numpy as np
 
 from modqn.config import Config
 from modqn.envs import BoundEnv, EnvSpec, EnvSpecError, spec_from_gym
-from modqn.train import StepMetrics, make_train
+from modqn.loop import StepMetrics, make_train
 
 
 def make_gym_env(env_id: str, max_steps: int | None = None) -> Any:

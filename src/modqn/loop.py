@@ -1,4 +1,4 @@
-"""The MODQN(-DV) training loop: `make_train(config, env) -> train(key)`, jitted, over seeds.
+"""The jitted MODQN(-DV) training loop: `make_train(config, env) -> train(key)`, over seeds.
 
 The loop is the paper's algorithm (section "Learning"): act with the scalarised, decision-value
 and priority-weighted Q-vector, store the transition with every objective's reward, and every

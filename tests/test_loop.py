@@ -8,7 +8,7 @@ import pytest
 from modqn.config import Config, EnvConfig, NetworkConfig, TrainConfig
 from modqn.env import make_state, render_observation
 from modqn.env.constants import NUM_DIRT, REST_DISTANCE
-from modqn.train import linear_epsilon, make_train, over_seeds, seed_keys
+from modqn.loop import linear_epsilon, make_train, over_seeds, seed_keys
 
 CONFIG = Config(
     env=EnvConfig(max_steps=30),
