@@ -22,6 +22,7 @@ restore compares). Checkpoints written before packing (items `state` and `params
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
@@ -69,11 +70,43 @@ class Run:
         return "dv" if self.config.train.decision_values else "nodv"
 
 
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` so that a crash at any moment leaves either the old file or the
+    new one: a temporary file beside it, flushed to disk (fsync), then renamed over it, and the
+    folder synced so that the rename survives a power cut. A failed write leaves no temporary
+    file behind."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _sync_folder(path.parent)
+
+
+def _sync_folder(folder: Path) -> None:
+    """fsync a folder (its entries: a rename), where the platform allows it."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems and platforms cannot sync a folder
+        pass
+    finally:
+        os.close(fd)
+
+
 def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON through a temporary file and an atomic rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    """Write JSON atomically (`write_atomic`)."""
+    write_atomic(path, json.dumps(data, indent=2).encode())
 
 
 def make_folder(path: Path, what: str) -> Path:

@@ -4,6 +4,7 @@ each objective's return under the priority sets (ours beside the paper's)."""
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 
 import matplotlib
@@ -184,6 +185,11 @@ def _save(fig, out: Path) -> Path:
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    # Drawn into memory and written atomically: a crash never leaves half an image.
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=120, format=out.suffix.lstrip(".").lower() or None)
     plt.close(fig)
+    from modqn.checkpoint import write_atomic
+
+    write_atomic(out, buffer.getvalue())
     return out

@@ -6,6 +6,8 @@ import contextlib
 import csv
 import dataclasses
 import functools
+import io
+import os
 import shutil
 import signal
 import threading
@@ -287,11 +289,49 @@ def _truncate_metrics(path: Path, step: int) -> list[dict]:
             )
             rows = rows[:index]
     rows = [r for r in rows if int(r["env_step"]) <= step]
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(METRIC_COLUMNS)
-        writer.writerows([[r[c] for c in METRIC_COLUMNS] for r in rows])
+    text = _metrics_text(rows)
+    if Path(path).exists():
+        original = Path(path).read_bytes()
+        if original != text:  # rows past the checkpoint, or a cut line: kept, not deleted
+            aside = _set_aside_path(Path(path).parent, "metrics", ".csv")
+            ckpt.write_atomic(aside, original)
+            warnings.warn(
+                f"resuming from step {step}: {path} as it was (rows past that step, which "
+                f"training writes again) is moved to {aside}",
+                ckpt.RunWarning,
+                stacklevel=3,
+            )
+    ckpt.write_atomic(path, text)
     return rows
+
+
+def _metrics_text(rows: list[dict]) -> bytes:
+    """metrics.csv's bytes: the header and `rows` (dicts of METRIC_COLUMNS)."""
+    buffer = io.StringIO(newline="")
+    writer = csv.writer(buffer)
+    writer.writerow(METRIC_COLUMNS)
+    writer.writerows([[r[c] for c in METRIC_COLUMNS] for r in rows])
+    return buffer.getvalue().encode()
+
+
+def _set_aside_path(run_dir: Path, stem: str, suffix: str) -> Path:
+    """A new path in `run_dir/set_aside` for a file set aside: `stem` + `suffix`, or with
+    .1, .2, ... before the suffix when an earlier resume set one aside already."""
+    folder = ckpt.make_folder(run_dir / "set_aside", "set_aside")
+    target, n = folder / f"{stem}{suffix}", 1
+    while target.exists():
+        target, n = folder / f"{stem}.{n}{suffix}", n + 1
+    return target
+
+
+def _append_metrics(path: Path, rows: list[list]) -> None:
+    """Append rows to metrics.csv, flushed to disk before the chunk's checkpoint is saved. A
+    crash while appending can cut the last line short only; a resume drops it (and sets the
+    file as it was aside)."""
+    with open(path, "a", newline="") as f:
+        csv.writer(f).writerows(rows)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def select_best(recent: list[list[float]], best_score: list[float], window: int):
@@ -386,8 +426,7 @@ def _train_in_folder(
     # Written once the checkpoint is restored: a resume that fails leaves the run as it was.
     ckpt.write_json_atomic(out / "config.json", config.to_dict())
     if not rows and step == 0:
-        with open(metrics_path, "w", newline="") as f:
-            csv.writer(f).writerow(METRIC_COLUMNS)
+        ckpt.write_atomic(metrics_path, _metrics_text([]))
     info["steps_done"] = step
     ckpt.write_json_atomic(out / "run.json", info)
 
@@ -410,8 +449,7 @@ def _train_in_folder(
                 )
             new_rows = episode_rows(metrics, step, tc.num_envs, seed_ids, counts)
             step += tc.chunk_steps
-            with open(metrics_path, "a", newline="") as f:
-                csv.writer(f).writerows(new_rows)
+            _append_metrics(metrics_path, new_rows)
             rows += [dict(zip(METRIC_COLUMNS, map(str, r), strict=True)) for r in new_rows]
             take, best_score = select_best(
                 _recent_totals(rows, seed_ids, tc.best_window), best_score, tc.best_window

@@ -1,0 +1,77 @@
+"""Run folders that survive crashes (issue 30): the first save, a lost checkpoints folder, the
+metrics rewrite, a full disk, undecodable files, signals, a Ctrl-C before run.json, an edited
+config. Each test stands for one failure that a probe of the run folders found."""
+
+import dataclasses
+import errno
+import json
+import os
+import shutil
+import signal
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from modqn.checkpoint import RunError, RunWarning, load_run
+from modqn.cli import main
+from modqn.config import Config
+from modqn.runner import read_metrics, train_run
+
+# The smoke preset with 2 seeds, as tests/test_runner.py: one compiled program per session.
+CONFIG = Config.smoke()
+
+
+def _with_steps(total: int) -> Config:
+    return CONFIG.replace(train=dataclasses.replace(CONFIG.train, total_steps=total))
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory) -> Path:
+    return train_run(CONFIG, tmp_path_factory.mktemp("runs") / "full", seeds=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def part_run(tmp_path_factory) -> Path:
+    """A 200-step run of the full run's settings; tests copy it before changing it."""
+    out = tmp_path_factory.mktemp("runs") / "part"
+    return train_run(_with_steps(200), out, seeds=2, progress=False)
+
+
+def _copy(run: Path, tmp_path: Path, name: str = "copy") -> Path:
+    target = tmp_path / name
+    shutil.copytree(run, target)
+    return target
+
+
+def _assert_same_run(run: Path, reference: Path) -> None:
+    assert read_metrics(run / "metrics.csv") == read_metrics(reference / "metrics.csv")
+    for which in ("last", "best"):
+        a, b = load_run(run, which).params, load_run(reference, which).params
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def _run_info(run: Path) -> dict:
+    return json.loads((run / "run.json").read_text())
+
+
+def test_a_crash_in_the_metrics_rewrite_leaves_the_file_whole(part_run, full_run, tmp_path, monkeypatch):
+    """Failure 3: the rewrite of metrics.csv on resume truncated the file before writing it."""
+    import modqn.runner as runner
+
+    run = _copy(part_run, tmp_path)
+    before = (run / "metrics.csv").read_bytes()
+    writer = runner.csv.writer
+
+    def killed(*args, **kwargs):  # the process dies as the rewrite begins
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner.csv, "writer", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    assert (run / "metrics.csv").read_bytes() == before
+    monkeypatch.setattr(runner.csv, "writer", writer)
+    train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    _assert_same_run(run, full_run)
