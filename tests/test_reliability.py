@@ -3,18 +3,15 @@ metrics rewrite, a full disk, undecodable files, signals, a Ctrl-C before run.js
 config. Each test stands for one failure that a probe of the run folders found."""
 
 import dataclasses
-import errno
 import json
-import os
 import shutil
-import signal
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
-from modqn.checkpoint import RunError, RunWarning, load_run
+from modqn.checkpoint import load_run
 from modqn.cli import main
 from modqn.config import Config
 from modqn.runner import read_metrics, train_run
@@ -57,7 +54,9 @@ def _run_info(run: Path) -> dict:
     return json.loads((run / "run.json").read_text())
 
 
-def test_a_crash_in_the_metrics_rewrite_leaves_the_file_whole(part_run, full_run, tmp_path, monkeypatch):
+def test_a_crash_in_the_metrics_rewrite_leaves_the_file_whole(
+    part_run, full_run, tmp_path, monkeypatch
+):
     """Failure 3: the rewrite of metrics.csv on resume truncated the file before writing it."""
     import modqn.runner as runner
 
@@ -74,4 +73,33 @@ def test_a_crash_in_the_metrics_rewrite_leaves_the_file_whole(part_run, full_run
     assert (run / "metrics.csv").read_bytes() == before
     monkeypatch.setattr(runner.csv, "writer", writer)
     train_run(CONFIG, run, seeds=2, resume=True, progress=False)
+    _assert_same_run(run, full_run)
+
+
+def _as_if_killed_during_the_first_save(run: Path) -> None:
+    """A run killed while Orbax wrote its first periodic checkpoint: best/100 complete, the
+    state's checkpoint still in its temporary folder, run.json saying no step is done."""
+    step = CONFIG.train.chunk_steps
+    for folder in ("checkpoints", "best"):
+        for path in (run / folder).iterdir():
+            if not (folder == "best" and path.name == str(step)):
+                shutil.rmtree(path)
+    tmp = run / "checkpoints" / f"{step}.orbax-checkpoint-tmp"
+    tmp.mkdir()
+    (tmp / "partial").write_bytes(b"half written")
+    info = _run_info(run) | {"status": "running", "steps_done": 0}
+    (run / "run.json").write_text(json.dumps(info))
+
+
+def test_a_death_during_the_first_save_does_not_wedge_the_run(part_run, full_run, tmp_path, capsys):
+    """Failure 1: resuming kept best/100, saved it again and failed (StepAlreadyExistsError)."""
+    run = _copy(part_run, tmp_path)
+    _as_if_killed_during_the_first_save(run)
+    argv = ["train", "--resume", str(run), "--train.total-steps", "400", "--no-progress"]
+    assert main(argv) == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "moved best/100 to" in err and "metrics.csv as it was" in err
+    assert (run / "set_aside" / "best" / "100").is_dir()
+    assert (run / "set_aside" / "metrics.csv").is_file()
+    assert _run_info(run)["status"] == "complete"
     _assert_same_run(run, full_run)

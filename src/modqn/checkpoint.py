@@ -283,8 +283,9 @@ class CheckpointStore:
         lies past the one resumed from is moved to `set_aside/` (unless read-only). Without
         best params up to that step (runs written by versions that kept only the newest), that
         checkpoint's own params stand in for them and model selection starts again, with a
-        warning. Returns None when there is no checkpoint; raises RunError when every one is
-        damaged (starting afresh would replace the run's metrics).
+        warning. Returns None when there is no checkpoint (best params saved by a run stopped
+        during its first save are set aside then: training saves that step again); raises
+        RunError when every one is damaged (starting afresh would replace the run's metrics).
         """
         steps = self.steps()
         for step in reversed(steps):
@@ -318,6 +319,8 @@ class CheckpointStore:
                 f"{self.run_dir / 'checkpoints'}: every checkpoint is damaged ({steps}); "
                 "--force trains the run again from the start"
             )
+        if not self.read_only:  # stopped during its first save: best params, no state
+            self._set_aside_after(0)
         return None
 
     def _set_aside_after(self, step: int) -> None:

@@ -417,6 +417,8 @@ def _train_in_folder(
         if tc.init_modules:
             state = committed(with_modules(state, modules or initial_modules(config, seeds)))
         step, rows, best_score, counts = 0, [], [-np.inf] * seeds, [0] * seeds
+        if resuming:  # rows of the steps trained again are set aside, not deleted
+            _truncate_metrics(metrics_path, 0)
         best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
     else:
         step, state, best_params, meta = restored
