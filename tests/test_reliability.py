@@ -103,3 +103,16 @@ def test_a_death_during_the_first_save_does_not_wedge_the_run(part_run, full_run
     assert (run / "set_aside" / "metrics.csv").is_file()
     assert _run_info(run)["status"] == "complete"
     _assert_same_run(run, full_run)
+
+
+def test_a_run_whose_checkpoints_are_gone_is_refused_and_kept(part_run, tmp_path, capsys):
+    """Failure 2: without checkpoints/ a resume started again from step 0, rewrote metrics.csv
+    and run.json and deleted best/."""
+    run = _copy(part_run, tmp_path)
+    shutil.rmtree(run / "checkpoints")
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "run.json says 200 steps were done" in err and "checkpoints is missing" in err
+    assert f"--force --out {run}" in err
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before

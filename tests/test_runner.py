@@ -170,6 +170,8 @@ def test_a_run_without_older_best_params_resumes_with_a_stand_in(full_run, tmp_p
         "selection starts again",
         f"resuming from step {latest - CONFIG.train.chunk_steps}: moved checkpoints/{latest}, "
         f"best/{latest} to .*set_aside$",
+        f"resuming from step {latest - CONFIG.train.chunk_steps}: .*metrics.csv as it was .* "
+        "is moved to .*set_aside/metrics.csv$",
     )
     assert len(messages) == len(patterns), messages
     for pattern in patterns:
@@ -373,6 +375,8 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(
     shutil.copytree(part, stopped_early)
     shutil.rmtree(stopped_early / "checkpoints")
     shutil.rmtree(stopped_early / "best")
+    info = json.loads((stopped_early / "run.json").read_text())
+    (stopped_early / "run.json").write_text(json.dumps(info | {"steps_done": 0}))
     with monkeypatch.context() as patch:
         patch.setattr(checkpoint, "load_modules", lambda *a, **k: pytest.fail("sources read"))
         train_run(config, part, seeds=2, resume=True, progress=False)

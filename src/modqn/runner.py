@@ -139,6 +139,7 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                     f"resuming {out}: train.total_steps {config.train.total_steps} is below the "
                     f"{done} steps the run has done (it may only grow)"
                 )
+            _check_checkpoints_kept(out, done)
             return True
         if not force:
             raise ConfigError(
@@ -166,6 +167,23 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                 raise ConfigError(f"out: cannot create the folder {out} ({above} is a file)")
             break
     return False
+
+
+def _check_checkpoints_kept(out: Path, done: int) -> None:
+    """A run whose run.json says steps were done must still have a periodic checkpoint:
+    resuming without one would start again from step 0 over the run's metrics and best
+    params. (A damaged checkpoint is there: the restore falls back past it, or says so.)"""
+    folder = out / "checkpoints"
+    if done == 0:
+        return
+    if folder.is_dir() and any(p.name.isdigit() for p in folder.iterdir()):
+        return
+    missing = f"{folder} is missing" if not folder.exists() else f"{folder} holds no checkpoint"
+    raise ckpt.RunError(
+        f"resuming {out}: run.json says {done} steps were done, but {missing}; nothing was "
+        f"changed. Put the checkpoints back to resume, or train again from step 0 with "
+        f"--force --out {out} (which replaces the run; move the folder away first to keep it)"
+    )
 
 
 def _differences(a: Config, b: Config) -> list[tuple[str, object, object]]:
@@ -296,8 +314,8 @@ def _truncate_metrics(path: Path, step: int) -> list[dict]:
             aside = _set_aside_path(Path(path).parent, "metrics", ".csv")
             ckpt.write_atomic(aside, original)
             warnings.warn(
-                f"resuming from step {step}: {path} as it was (rows past that step, which "
-                f"training writes again) is moved to {aside}",
+                f"resuming from step {step}: {path} as it was (with rows past that step, "
+                f"which training writes again, or a line cut short) is moved to {aside}",
                 ckpt.RunWarning,
                 stacklevel=3,
             )
