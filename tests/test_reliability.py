@@ -3,7 +3,9 @@ metrics rewrite, a full disk, undecodable files, signals, a Ctrl-C before run.js
 config. Each test stands for one failure that a probe of the run folders found."""
 
 import dataclasses
+import errno
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -116,3 +118,69 @@ def test_a_run_whose_checkpoints_are_gone_is_refused_and_kept(part_run, tmp_path
     assert "run.json says 200 steps were done" in err and "checkpoints is missing" in err
     assert f"--force --out {run}" in err
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
+TRAIN_SMOKE = ["train", "--preset", "smoke", "--seeds", "2", "--no-progress"]
+
+
+def _error_line(err: str) -> str:
+    """The CLI's message: one line, no traceback."""
+    lines = [line for line in err.splitlines() if not line.startswith("modqn: warning:")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_a_full_disk_is_one_line_and_the_run_can_go_on(full_run, tmp_path, monkeypatch, capsys):
+    """Failure 4: a full disk during a save gave Orbax's tracebacks and left run.json
+    `running`; at the start, a raw OSError and a half-made folder that every rerun refused."""
+    import orbax.checkpoint as ocp
+
+    import modqn.checkpoint as checkpoint
+
+    save = ocp.CheckpointManager.save
+
+    def full(self, step, *args, **kwargs):
+        if step == 200:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.directory / "200"))
+        return save(self, step, *args, **kwargs)
+
+    run = tmp_path / "full_disk"
+    with monkeypatch.context() as patch:
+        patch.setattr(ocp.CheckpointManager, "save", full)
+        assert main([*TRAIN_SMOKE, "--out", str(run)]) == 2
+    line = _error_line(capsys.readouterr().err)
+    assert "No space left on device" in line and str(run) in line
+    info = _run_info(run)
+    assert info["status"] == "failed" and "No space left" in info["error"]
+    assert info["steps_done"] == 100
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0  # space freed
+    _assert_same_run(run, full_run)
+
+    write = checkpoint.write_json_atomic
+
+    def nothing_written(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    start = tmp_path / "full_at_start"
+    for again in ([], ["--force"]):
+        with monkeypatch.context() as patch:
+            patch.setattr(checkpoint, "write_json_atomic", nothing_written)
+            assert main([*TRAIN_SMOKE, "--out", str(start), *again]) == 2
+        line = _error_line(capsys.readouterr().err)
+        assert "No space left on device" in line and str(start) in line
+    assert checkpoint.write_json_atomic is write
+    assert main([*TRAIN_SMOKE, "--out", str(start)]) == 0, capsys.readouterr().err
+    _assert_same_run(start, full_run)
+
+
+def test_undecodable_run_files_are_named_in_one_line(part_run, tmp_path, capsys):
+    """Failure 5: a byte that is not UTF-8 in run.json or config.json gave a raw
+    UnicodeDecodeError traceback."""
+    for name in ("run.json", "config.json"):
+        run = _copy(part_run, tmp_path, name)
+        text = (run / name).read_bytes()
+        (run / name).write_bytes(text.replace(b'"', b'"\xff', 1))
+        for argv in (["train", "--resume", str(run), "--no-progress"], ["evaluate", str(run)]):
+            assert main(argv) == 2
+            line = _error_line(capsys.readouterr().err)
+            assert str(run / name) in line and "not UTF-8: byte 0xff" in line, line

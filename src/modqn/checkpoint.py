@@ -154,9 +154,11 @@ def read_run_info(path: Path, check_seeds: bool = True) -> dict:
     if not info_path.exists():
         raise RunError(f"{path}: not a modqn run folder (no run.json)")
     try:
-        info = json.loads(info_path.read_text())
-    except json.JSONDecodeError as error:
-        raise RunError(f"{info_path}: unreadable ({error})") from error
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:  # JSONDecodeError and UnicodeDecodeError among them
+        raise RunError(f"{info_path}: unreadable ({describe_error(error)})") from error
+    if not isinstance(info, dict):
+        raise RunError(f"{info_path}: unreadable (not a JSON object)")
     if info.get("format") != RUN_FORMAT:
         raise RunError(f"{info_path}: not a modqn run (format {info.get('format')!r})")
     seeds = info.get("seeds")
@@ -171,9 +173,28 @@ def read_run_info(path: Path, check_seeds: bool = True) -> dict:
 def read_config(path: Path) -> Config:
     config_path = Path(path) / "config.json"
     try:
-        return Config.from_dict(json.loads(config_path.read_text()))
-    except (OSError, json.JSONDecodeError, ConfigError) as error:
-        raise RunError(f"{config_path}: cannot read the run's config ({error})") from error
+        return Config.from_dict(json.loads(config_path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, ConfigError) as error:
+        why = error if isinstance(error, ConfigError) else describe_error(error)
+        raise RunError(f"{config_path}: cannot read the run's config ({why})") from error
+
+
+def describe_error(error: BaseException) -> str:
+    """One line for what went wrong reading or writing a file: the operating system's words
+    for an OSError anywhere in the chain of causes (No space left on device, Permission
+    denied), 'not UTF-8' for undecodable bytes, else the error's type and first line."""
+    seen = set()
+    cause: BaseException | None = error
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        if isinstance(cause, OSError) and cause.strerror:
+            where = f" ({cause.filename})" if cause.filename else ""
+            return f"{cause.strerror}{where}"
+        if isinstance(cause, UnicodeDecodeError):
+            return f"not UTF-8: byte {cause.object[cause.start]:#04x} at position {cause.start}"
+        cause = cause.__cause__ or cause.__context__
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0]}" if text else type(error).__name__
 
 
 def _manager(directory: Path, keep: int, read_only: bool = False) -> ocp.CheckpointManager:
@@ -243,9 +264,16 @@ class CheckpointStore:
         """Save the training state and the best params at `step` (both atomic), each packed
         array with its checksum in the checkpoint's meta."""
         best = {"packed_params": pack_tree(best_params)}
-        self.best.save(step, args=_save_args(best, meta), force=True)
         periodic = {"packed_state": pack_tree(state), "packed_params": pack_tree(params)}
-        self.periodic.save(step, args=_save_args(periodic, meta), force=True)
+        for manager, items in ((self.best, best), (self.periodic, periodic)):
+            try:
+                manager.save(step, args=_save_args(items, meta), force=True)
+            except Exception as error:  # noqa: BLE001 - Orbax's, the file system's: one line
+                folder = Path(manager.directory) / str(step)
+                raise RunError(
+                    f"{folder}: saving the checkpoint failed ({describe_error(error)}); the "
+                    "checkpoints before it are kept"
+                ) from error
 
     def _restore(self, manager, step: int, trees: dict[str, Any], meta: bool = False) -> dict:
         """The items `trees` names ({'state' or 'params': a tree like it}) of checkpoint

@@ -352,6 +352,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, RunError, PlayError, WorkerError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # the file system's (no space left, permission): path and cause
+        from modqn.checkpoint import describe_error
+
+        print(f"modqn {command}: error: {describe_error(error)}", file=sys.stderr)
+        return 2
     except (Interrupted, KeyboardInterrupt) as interrupted:
         from modqn.runner import sigint_ignored
 

@@ -111,7 +111,7 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
     if out.exists() and not out.is_dir():
         raise ConfigError(f"out: {out} is a file, not a run folder")
     check_not_in_use(out)
-    if out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
+    if out.exists() and not _only_leftovers(out):
         if resume:
             info = ckpt.read_run_info(out)
             old = ckpt.read_config(out)
@@ -160,6 +160,11 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                 else:
                     path.unlink()
     elif resume:
+        if out.exists():
+            raise ConfigError(
+                f"--resume {out}: nothing of a run was saved there (a start that failed); "
+                "start it again without --resume"
+            )
         raise ConfigError(f"--resume {out}: no run there to resume")
     for above in out.absolute().parents:  # the folder is created by the caller, when it starts
         if above.exists():
@@ -167,6 +172,19 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                 raise ConfigError(f"out: cannot create the folder {out} ({above} is a file)")
             break
     return False
+
+
+def _only_leftovers(folder: Path) -> bool:
+    """Whether `folder` holds nothing but what a start that failed before writing run.json
+    leaves: the lock, temporary files of atomic writes (.NAME.tmp) and empty folders. Such a
+    folder is started in as if it were empty."""
+    for path in folder.iterdir():
+        if path.name == LOCK_NAME or (path.name.startswith(".") and path.name.endswith(".tmp")):
+            continue
+        if path.is_dir() and not path.is_symlink() and _only_leftovers(path):
+            continue
+        return False
+    return True
 
 
 def _check_checkpoints_kept(out: Path, done: int) -> None:
@@ -399,31 +417,55 @@ def train_run(
         modules = initial_modules(config, seeds, replacing=out if force else None)
     resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
     ckpt.make_folder(out, "out")
+    info = {
+        "format": ckpt.RUN_FORMAT,
+        "version": ckpt.RUN_VERSION,
+        "seeds": list(range(seed, seed + seeds)),
+        "seed": seed,
+        "variant": "dv" if config.train.decision_values else "nodv",
+        "status": "running",
+        "steps_done": 0,
+    }
     with hold_run(out):
-        return _train_in_folder(config, out, seeds, seed, resuming, modules, progress)
+        try:
+            if not resuming:  # first: from now on the folder is a run that --resume continues
+                ckpt.write_json_atomic(out / "run.json", info)
+                ckpt.write_json_atomic(out / "config.json", config.to_dict())
+            return _train_in_folder(config, out, info, resuming, modules, progress)
+        except Exception as error:
+            reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
+            _mark_failed(out, reason)
+            if isinstance(error, OSError):
+                raise ckpt.RunError(f"{out}: training failed ({reason})") from error
+            raise
+
+
+def _mark_failed(out: Path, reason: str) -> None:
+    """run.json says `failed`, and why, when the run it says is running died of an error (a
+    resume refused before it began leaves run.json as it was). Where even that cannot be
+    written (a full disk), the error itself is what the user sees."""
+    try:
+        info = ckpt.read_run_info(out, check_seeds=False)
+    except ckpt.RunError:
+        return
+    if info.get("status") != "running":  # diverged (said already), or never restarted
+        return
+    with contextlib.suppress(OSError):
+        ckpt.write_json_atomic(out / "run.json", info | {"status": "failed", "error": reason})
 
 
 def _train_in_folder(
     config: Config,
     out: Path,
-    seeds: int,
-    seed: int,
+    info: dict,
     resuming: bool,
     modules: dict,
     progress: bool,
 ) -> Path:
     """`train_run` once its folder is checked and held: train, save, select, report."""
     tc = config.train
-    seed_ids = list(range(seed, seed + seeds))
-    info = {
-        "format": ckpt.RUN_FORMAT,
-        "version": ckpt.RUN_VERSION,
-        "seeds": seed_ids,
-        "seed": seed,
-        "variant": "dv" if config.train.decision_values else "nodv",
-        "status": "running",
-        "steps_done": 0,
-    }
+    seed_ids = info["seeds"]
+    seeds, seed = len(seed_ids), info["seed"]
     init, run_chunk = compiled_trainer(config)
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
     # the same compiled program.
