@@ -7,6 +7,7 @@ import errno
 import json
 import os
 import shutil
+import signal
 from pathlib import Path
 
 import jax
@@ -184,3 +185,121 @@ def test_undecodable_run_files_are_named_in_one_line(part_run, tmp_path, capsys)
             assert main(argv) == 2
             line = _error_line(capsys.readouterr().err)
             assert str(run / name) in line and "not UTF-8: byte 0xff" in line, line
+
+
+def _signalled_in_chunk(monkeypatch, signum: int, at: int) -> None:
+    """The signal `signum` arrives while the chunk starting at step `at` trains."""
+    import modqn.runner as runner
+
+    compiled = runner.compiled_trainer
+
+    def signalled(config):
+        init, run_chunk = compiled(config)
+
+        def chunk(state, t0):
+            if int(t0) == at:
+                os.kill(os.getpid(), signum)
+            return run_chunk(state, t0)
+
+        return init, chunk
+
+    monkeypatch.setattr(runner, "compiled_trainer", signalled)
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP", "SIGINT"])
+def test_sigterm_sighup_and_an_ignored_sigint_stop_as_ctrl_c_does(
+    name, full_run, tmp_path, monkeypatch, capsys
+):
+    """Failure 6: SIGTERM and SIGHUP ended a training with no message and run.json left
+    `running`; SIGINT to a run started with SIGINT ignored (a script's background job) was
+    ignored. Before the call the signal is ignored (SIGINT) or only noted (the others, which
+    would end the test process otherwise): the command sets its own handlers."""
+    signum = getattr(signal, name)
+    noted = []
+    before = signal.signal(
+        signum, signal.SIG_IGN if name == "SIGINT" else lambda *args: noted.append(args)
+    )
+    run = tmp_path / "stopped"
+    try:
+        with monkeypatch.context() as patch:
+            _signalled_in_chunk(patch, signum, at=200)
+            code = main([*TRAIN_SMOKE, "--out", str(run)])
+        assert signal.getsignal(signum) is not signal.default_int_handler  # restored
+    finally:
+        signal.signal(signum, before)
+    err = capsys.readouterr().err
+    assert code == 128 + signum, err
+    said = "interrupted" + ("" if name == "SIGINT" else f" ({name})")
+    hint = f"its checkpoint of step 200 is kept: continue with modqn train --resume {run}"
+    assert f"modqn train: {said}; {hint}" in err and "Traceback" not in err
+    assert not noted
+    info = _run_info(run)
+    assert info["status"] == "interrupted" and info["steps_done"] == 200
+    if name == "SIGTERM":
+        assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+        _assert_same_run(run, full_run)
+
+
+_PARENT = """
+import os, subprocess, sys
+from modqn import parallel
+worker = parallel.pinned_python(frozenset(os.sched_getaffinity(0)), "builtins", "input", [])
+print(worker.pid, flush=True)
+worker.wait()
+"""
+
+
+def _ended(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return True
+    return state in ("Z", "X")  # a zombie has ended; init reaps it when it will
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_worker_ends_with_its_parent(tmp_path):
+    """Failure 6: `modqn reproduce --parallel on` stopped outright left its workers training
+    on, holding their runs' locks. The worker here waits on an input that stays open."""
+    import subprocess
+    import sys
+    import time
+
+    read, write = os.pipe()
+    parent = subprocess.Popen(
+        [sys.executable, "-c", _PARENT], stdin=read, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        os.close(read)
+        pid = int(parent.stdout.readline())
+        assert parent.stdout.read(2) == "[]"  # the worker's prompt: it is waiting
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 15
+        while not _ended(pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _ended(pid), "the worker outlived its parent"
+    finally:
+        os.close(write)
+        parent.kill()
+        if not _ended(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_ctrl_c_before_run_json_does_not_advise_resume(tmp_path, monkeypatch, capsys):
+    """Failure 7: a Ctrl-C in the first seconds, before run.json existed, advised
+    `modqn train --resume R`, which then failed with "not a modqn run folder"."""
+    import modqn.runner as runner
+
+    def early(config, out, **kwargs):  # compiling, say: the folder made, nothing written yet
+        Path(out).mkdir(parents=True)
+        (Path(out) / ".lock").touch()
+        raise KeyboardInterrupt
+
+    run = tmp_path / "early"
+    with monkeypatch.context() as patch:
+        patch.setattr(runner, "train_run", early)
+        assert main([*TRAIN_SMOKE, "--out", str(run)]) == 130
+    err = capsys.readouterr().err
+    assert "--resume" not in err and "the same command starts it" in err, err
+    assert main([*TRAIN_SMOKE, "--out", str(run), "--train.total-steps", "200"]) == 0

@@ -193,12 +193,17 @@ def _train(argv: list[str]) -> None:
             force=args.force,
             progress=args.progress,
         )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         from modqn.parallel import steps_done
 
+        signum = getattr(stop, "signum", None)
+        if not (Path(out) / "run.json").is_file():  # stopped before the folder became a run
+            raise Interrupted(
+                "nothing of the run was saved: the same command starts it", signum
+            ) from None
         done = steps_done(Path(out))
         kept = f"its checkpoint of step {done} is kept" if done else "no checkpoint was complete"
-        raise Interrupted(f"{kept}: continue with modqn train --resume {out}") from None
+        raise Interrupted(f"{kept}: continue with modqn train --resume {out}", signum) from None
     print(f"run written to {path}")
 
 
@@ -237,9 +242,10 @@ def _reproduce(argv: list[str]) -> None:
             parallel=args.parallel,
             decision_value_losses=args.decision_value_losses,
         )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         raise Interrupted(
-            f"the runs' last complete checkpoints are kept: the same command continues ({out})"
+            f"the runs' last complete checkpoints are kept: the same command continues ({out})",
+            getattr(stop, "signum", None),
         ) from None
 
 
@@ -293,7 +299,16 @@ HANDLERS = {
 
 
 class Interrupted(Exception):
-    """Ctrl-C during a command; the message says what was kept and how to continue."""
+    """Ctrl-C (or SIGTERM, SIGHUP) during a command; the message says what was kept and how
+    to continue. `signum`: the signal, where it was not SIGINT."""
+
+    def __init__(self, message: str, signum: int | None = None):
+        super().__init__(message)
+        self.signum = signum
+
+
+INTERRUPTED_CODES = (130, 129, 143)
+"""Exit statuses of a command stopped by SIGINT, SIGHUP or SIGTERM (128 + the signal)."""
 
 
 def _one_line_warnings(own: type[Warning]):
@@ -345,10 +360,12 @@ def main(argv: list[str] | None = None) -> int:
     use_one_core_xla_flags()  # before anything starts JAX's backend
     from modqn.checkpoint import RunError, RunWarning
     from modqn.play import PlayError
+    from modqn.runner import stopping_on_signals
 
     warnings.showwarning, default_show = _one_line_warnings(RunWarning)
     try:
-        HANDLERS[command](rest)
+        with stopping_on_signals():  # SIGTERM and SIGHUP as Ctrl-C; SIGINT also if ignored
+            HANDLERS[command](rest)
     except (ConfigError, RunError, PlayError, WorkerError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
@@ -358,23 +375,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"modqn {command}: error: {describe_error(error)}", file=sys.stderr)
         return 2
     except (Interrupted, KeyboardInterrupt) as interrupted:
+        import signal
+
         from modqn.runner import sigint_ignored
 
         said = f"; {interrupted}" if isinstance(interrupted, Interrupted) else ""
+        signum = getattr(interrupted, "signum", None) or signal.SIGINT
+        by = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
         with sigint_ignored():  # a second Ctrl-C does not turn the message into a traceback
-            print(f"modqn {command}: interrupted{said}", file=sys.stderr)
-        return 130
+            print(f"modqn {command}: interrupted{by}{said}", file=sys.stderr)
+        return 128 + signum
     finally:
         warnings.showwarning = default_show
     return 0
 
 
 def console() -> None:
-    """The `modqn` command: `main`'s exit status. After Ctrl-C, once what was kept has been
-    said, the process ends at once (`os._exit`): JAX's threads may still be compiling, and
-    Python's interpreter shutdown beside them can crash (SIGSEGV) after a clean message."""
+    """The `modqn` command: `main`'s exit status. After Ctrl-C (or SIGTERM, SIGHUP), once what
+    was kept has been said, the process ends at once (`os._exit`): JAX's threads may still be
+    compiling, and Python's interpreter shutdown beside them can crash (SIGSEGV) after a clean
+    message."""
     code = main()
-    if code == 130:
+    if code in INTERRUPTED_CODES:
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(OSError):  # a closed pipe has nobody left to read it
                 stream.flush()

@@ -177,12 +177,17 @@ def _worker_env(cores: frozenset[int]) -> dict[str, str]:
 # The process pins itself before it imports modqn (JAX's CPU backend, once started, keeps the
 # thread pool it sized to the cores the process could use then). It also takes SIGINT
 # as KeyboardInterrupt even where the caller ignores SIGINT (a background job of a shell): that
-# is how a worker is stopped cleanly.
+# is how a worker is stopped cleanly. On Linux it asks for SIGINT when its parent ends
+# (prctl PR_SET_PDEATHSIG = 1), so that a caller killed outright (kill -9) leaves no worker
+# training on, holding its run's lock; a parent gone before that request (its pid, argv[2], is
+# no longer the parent's) stops it at once.
 _PINNED_BOOT = (
-    "import importlib, os, signal, sys; "
+    "import ctypes, importlib, os, signal, sys; "
     "signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "sys.platform.startswith('linux') and ctypes.CDLL(None).prctl(1, int(signal.SIGINT), 0, 0, 0); "
+    "os.getppid() != int(sys.argv[2]) and os.kill(os.getpid(), signal.SIGINT); "
     "os.sched_setaffinity(0, {int(c) for c in sys.argv[1].split(',')}); "
-    "getattr(importlib.import_module(sys.argv[2]), sys.argv[3])(sys.argv[4:])"
+    "getattr(importlib.import_module(sys.argv[3]), sys.argv[4])(sys.argv[5:])"
 )
 
 
@@ -190,10 +195,11 @@ def pinned_python(
     cores: frozenset[int], module: str, function: str, args: list[str], **popen
 ) -> subprocess.Popen:
     """A new Python process, pinned to `cores` before it imports anything of JAX, that calls
-    `module.function(args)`; `popen` goes to `subprocess.Popen`."""
+    `module.function(args)`; `popen` goes to `subprocess.Popen`. It gets SIGINT when the
+    thread that started it ends (Linux), so start it from the thread that waits for it."""
     cores_arg = ",".join(map(str, sorted(cores)))
     return subprocess.Popen(
-        [sys.executable, "-c", _PINNED_BOOT, cores_arg, module, function, *args],
+        [sys.executable, "-c", _PINNED_BOOT, cores_arg, str(os.getpid()), module, function, *args],
         env=_worker_env(cores),
         **popen,
     )
@@ -259,7 +265,7 @@ def train_in_processes(
     any worker starts (`prepare_run_dir`, `initial_modules`), so a bad folder or source fails
     here, not in a worker. Raises WorkerError if a worker fails: the others are stopped and
     keep their last complete checkpoint."""
-    from modqn.runner import TrainProgress, initial_modules, prepare_run_dir, read_metrics
+    from modqn.runner import Stopped, TrainProgress, initial_modules, prepare_run_dir, read_metrics
 
     if len(groups) != len(jobs):
         raise ValueError(f"{len(jobs)} jobs need {len(jobs)} core groups, got {len(groups)}")
@@ -301,8 +307,10 @@ def train_in_processes(
             if finished:
                 break
             time.sleep(POLL_S)
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as stop:
+        # Ctrl-C reached the workers too (one process group); SIGTERM or SIGHUP sent to this
+        # process alone did not: _stop sends them SIGINT at once.
+        interrupted = not isinstance(stop, Stopped)
         raise
     finally:
         _stop(procs, interrupted)
@@ -316,13 +324,14 @@ def _main(argv: list[str]) -> None:
     print(f"modqn worker: {spec['out']} on CPU cores {sorted(os.sched_getaffinity(0))}", flush=True)
     if os.environ.get("XLA_FLAGS"):
         print(f"modqn worker: XLA_FLAGS={os.environ['XLA_FLAGS']}", flush=True)
-    from modqn.runner import train_run
+    from modqn.runner import stopping_on_signals, train_run
 
-    train_run(
-        Config.from_dict(spec["config"]),
-        Path(spec["out"]),
-        seeds=spec["seeds"],
-        seed=spec["seed"],
-        resume=spec["resume"],
-        progress=False,
-    )
+    with stopping_on_signals():  # SIGTERM and SIGHUP stop it as SIGINT does
+        train_run(
+            Config.from_dict(spec["config"]),
+            Path(spec["out"]),
+            seeds=spec["seeds"],
+            seed=spec["seed"],
+            resume=spec["resume"],
+            progress=False,
+        )
