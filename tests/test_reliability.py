@@ -303,3 +303,29 @@ def test_ctrl_c_before_run_json_does_not_advise_resume(tmp_path, monkeypatch, ca
     err = capsys.readouterr().err
     assert "--resume" not in err and "the same command starts it" in err, err
     assert main([*TRAIN_SMOKE, "--out", str(run), "--train.total-steps", "200"]) == 0
+
+
+def test_an_edited_config_is_named_and_taken_only_when_accepted(part_run, tmp_path, capsys):
+    """A valid edit of the run's config.json (its learning rate) was taken silently."""
+    from modqn.runner import config_checksum
+
+    run = _copy(part_run, tmp_path)
+    config = json.loads((run / "config.json").read_text())
+    rate = config["train"]["learning_rate"]
+    config["train"]["learning_rate"] = rate * 2
+    (run / "config.json").write_text(json.dumps(config))
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    resume = ["train", "--resume", str(run), "--no-progress"]
+    assert main(resume) == 2
+    line = _error_line(capsys.readouterr().err)
+    assert f"train.learning_rate (the run: {rate!r}, now: {rate * 2!r})" in line
+    assert "config.json was edited" in line and "--accept-config-changes" in line
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    # A change of the training state's shapes cannot be taken, even when accepted.
+    assert main([*resume, "--accept-config-changes", "--network.hidden", "32"]) == 2
+    assert "change the shapes of the training state" in _error_line(capsys.readouterr().err)
+    assert main([*resume, "--accept-config-changes"]) == 0
+    info = _run_info(run)
+    assert info["status"] == "complete" and info["config"]["train"]["learning_rate"] == rate * 2
+    assert info["config_sha256"] == config_checksum(Config.from_dict(config))
+    assert main(resume) == 0  # taken: the run's config now

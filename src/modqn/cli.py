@@ -63,6 +63,9 @@ class TrainArgs:
     """Continue the run in this folder from its last complete checkpoint."""
     force: bool = False
     """Replace an existing run folder."""
+    accept_config_changes: bool = False
+    """With --resume: take settings that differ from the run's (flags given, or an edit of its
+    config.json) where they keep the shapes of the training state."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -192,6 +195,7 @@ def _train(argv: list[str]) -> None:
             resume=args.resume is not None,
             force=args.force,
             progress=args.progress,
+            accept_config_changes=args.accept_config_changes,
         )
     except KeyboardInterrupt as stop:
         from modqn.parallel import steps_done

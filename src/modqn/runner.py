@@ -6,7 +6,9 @@ import contextlib
 import csv
 import dataclasses
 import functools
+import hashlib
 import io
+import json
 import os
 import shutil
 import signal
@@ -100,11 +102,21 @@ def check_run_args(seeds: int, seed: int, resume: bool, force: bool) -> None:
         raise ConfigError("--resume and --force: choose one")
 
 
-def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bool, force: bool):
+def prepare_run_dir(
+    out: Path,
+    config: Config,
+    seeds: int,
+    seed: int,
+    resume: bool,
+    force: bool,
+    accept_config_changes: bool = False,
+):
     """Check the run folder before any work; returns whether an existing run is resumed.
 
     A folder that exists is never overwritten unless `force`; `resume` requires a run whose
-    config matches in everything but the total number of steps.
+    config matches in everything but the total number of steps, and whose config.json is as
+    the run wrote it (its checksum in run.json), unless `accept_config_changes`: then any
+    change that keeps the shapes of the training state is taken.
     """
     out = Path(out)
     check_run_args(seeds, seed, resume, force)
@@ -119,15 +131,21 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
             same_length = old.replace(
                 train=dataclasses.replace(old.train, total_steps=config.train.total_steps)
             )
-            if same_length != config:
-                changed = ", ".join(
-                    f"{name} (the run: {a!r}, now: {b!r})"
-                    for name, a, b in _differences(same_length, config)
-                )
+            edited = _edits(info, old)
+            if edited and not accept_config_changes:
                 raise ConfigError(
-                    f"resuming {out}: the run was made with a different config: {changed}; "
-                    "resume with the same settings (only train.total_steps may grow)"
+                    f"resuming {out}: {out / 'config.json'} was edited since the run wrote it: "
+                    f"{_said(edited)}; pass --accept-config-changes to resume with the edit, "
+                    "or undo it"
                 )
+            if same_length != config and not accept_config_changes:
+                raise ConfigError(
+                    f"resuming {out}: the run was made with a different config: "
+                    f"{_said(_differences(same_length, config))}; resume with the same settings "
+                    "(only train.total_steps may grow), or pass --accept-config-changes"
+                )
+            if accept_config_changes and (edited or same_length != config):
+                _check_same_state_shapes(out, _recorded_config(info, old), config, seeds)
             if len(info["seeds"]) != seeds or info["seed"] != seed:
                 raise ConfigError(
                     f"resuming {out}: the run has seeds {info['seeds']} (base {info['seed']}), "
@@ -172,6 +190,51 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                 raise ConfigError(f"out: cannot create the folder {out} ({above} is a file)")
             break
     return False
+
+
+def config_checksum(config: Config) -> str:
+    """SHA-256 of a config's JSON (keys sorted): run.json records it beside a copy of the
+    config, so that an edit of config.json is seen on resume."""
+    text = json.dumps(config.to_dict(), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _recorded_config(info: dict, fallback: Config) -> Config:
+    """The config run.json recorded (runs that recorded none: `fallback`)."""
+    try:
+        return Config.from_dict(info["config"])
+    except (KeyError, TypeError, ValueError, ConfigError):
+        return fallback
+
+
+def _edits(info: dict, current: Config) -> list[tuple[str, object, object]]:
+    """The fields of config.json (`current`) changed since the run wrote it: none when its
+    checksum is run.json's (or run.json has none: a run written before checksums)."""
+    recorded = info.get("config_sha256")
+    if recorded is None or recorded == config_checksum(current):
+        return []
+    changed = _differences(_recorded_config(info, current), current)
+    return changed or [("config.json", f"checksum {recorded[:12]}", "another")]
+
+
+def _said(differences: list[tuple[str, object, object]]) -> str:
+    return ", ".join(f"{name} (the run: {a!r}, now: {b!r})" for name, a, b in differences)
+
+
+def _check_same_state_shapes(out: Path, old: Config, new: Config, seeds: int) -> None:
+    """Changes a resume takes must keep the training state's shapes (the checkpoint's)."""
+    init_old, init_new = compiled_trainer(old)[0], compiled_trainer(new)[0]
+    keys = jax.eval_shape(lambda: seed_keys(0, seeds))
+    a, b = jax.eval_shape(init_old, keys), jax.eval_shape(init_new, keys)
+    if jax.tree.structure(a) != jax.tree.structure(b) or any(
+        (x.shape, x.dtype) != (y.shape, y.dtype)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    ):
+        raise ConfigError(
+            f"resuming {out}: the changes {_said(_differences(old, new))} change the shapes of "
+            "the training state, so its checkpoints cannot be resumed with them; train a new "
+            "run instead"
+        )
 
 
 def _only_leftovers(folder: Path) -> bool:
@@ -395,9 +458,11 @@ def train_run(
     resume: bool = False,
     force: bool = False,
     progress: bool = True,
+    accept_config_changes: bool = False,
 ) -> Path:
     """Train `seeds` seeds of `config` in one program (`train.seed_layout`), writing the run
-    folder `out`.
+    folder `out`. A resume refuses a config that differs from the run's (an edit of its
+    config.json included) unless `accept_config_changes` (`prepare_run_dir`).
 
     A fresh run starts the modules of `train.init_modules` (online and target networks) from
     the runs named there; a resumed run continues from its own checkpoint (or, stopped before
@@ -415,7 +480,7 @@ def train_run(
     if config.train.init_modules and not resume:
         # Loaded before the folder is touched: a bad source never costs an existing run.
         modules = initial_modules(config, seeds, replacing=out if force else None)
-    resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
+    resuming = prepare_run_dir(out, config, seeds, seed, resume, force, accept_config_changes)
     ckpt.make_folder(out, "out")
     info = {
         "format": ckpt.RUN_FORMAT,
@@ -425,6 +490,8 @@ def train_run(
         "variant": "dv" if config.train.decision_values else "nodv",
         "status": "running",
         "steps_done": 0,
+        "config_sha256": config_checksum(config),  # of config.json, with this copy of it
+        "config": config.to_dict(),
     }
     with hold_run(out):
         try:
