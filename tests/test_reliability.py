@@ -329,3 +329,27 @@ def test_an_edited_config_is_named_and_taken_only_when_accepted(part_run, tmp_pa
     assert info["status"] == "complete" and info["config"]["train"]["learning_rate"] == rate * 2
     assert info["config_sha256"] == config_checksum(Config.from_dict(config))
     assert main(resume) == 0  # taken: the run's config now
+
+
+def test_damaged_best_params_a_lost_best_folder_and_lost_metrics(full_run, tmp_path, capsys):
+    """Minor failures: a damaged best/N also discarded the intact checkpoints/N, naming the
+    wrong folder; without best/ `evaluate` said "no checkpoint yet" where --which last works;
+    a deleted metrics.csv on a complete run ended in a plot ValueError."""
+    run = _copy(full_run, tmp_path)
+    last = CONFIG.train.total_steps
+    for f in (run / "best" / str(last) / "packed_params").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"garbage")
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert f"best params {run / 'best' / str(last)} are damaged" in err
+    assert f"the params of checkpoint {last} stand in" in err and "checkpoints/" not in err
+    assert not (run / "set_aside" / "checkpoints").exists()
+
+    shutil.rmtree(run / "best")
+    assert main(["evaluate", str(run), "--episodes", "1", "--priorities", "1,1,1"]) == 2
+    assert "--which last" in _error_line(capsys.readouterr().err)
+
+    (run / "metrics.csv").unlink()
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    assert "holds no episodes" in capsys.readouterr().err

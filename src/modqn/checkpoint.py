@@ -324,12 +324,6 @@ class CheckpointStore:
                 if best is None:
                     best = self._restore(self.periodic, step, {"params": params_like})["params"]
                     meta["best_score"] = [-float("inf")] * len(meta["best_score"])
-                    warnings.warn(
-                        f"{self.run_dir / 'best'} has no best params up to step {step}; the "
-                        f"params of checkpoint {step} stand in, and model selection starts again",
-                        RunWarning,
-                        stacklevel=2,
-                    )
             except Exception as error:  # noqa: BLE001 - any failure means this step is unusable
                 _ignore_closed_event_loop()
                 warnings.warn(
@@ -376,11 +370,26 @@ class CheckpointStore:
             self.best.reload()
 
     def _restore_best(self, step: int, params_like):
-        """The newest best params saved at or before `step`, or None if there are none."""
+        """The newest best params saved at or before `step`, or None (said) if there are none
+        or they are damaged: the checkpoint's own params then stand in for them."""
         best_steps = [s for s in self.best.all_steps() if s <= step]
-        if not best_steps:
-            return None
-        return self._restore(self.best, max(best_steps), {"params": params_like})["params"]
+        folder = self.run_dir / "best"
+        why = f"{folder} has no best params up to step {step}"
+        if best_steps:
+            try:
+                return self._restore(self.best, max(best_steps), {"params": params_like})["params"]
+            except Exception as error:  # noqa: BLE001 - the periodic checkpoint is still good
+                _ignore_closed_event_loop()
+                why = (
+                    f"best params {folder / str(max(best_steps))} are damaged "
+                    f"({type(error).__name__}: {error})"
+                )
+        warnings.warn(
+            f"{why}; the params of checkpoint {step} stand in, and model selection starts again",
+            RunWarning,
+            stacklevel=3,
+        )
+        return None
 
     def restore_params(self, which: Literal["best", "last"], params_like):
         """The best or the newest params, falling back past damaged checkpoints."""
@@ -388,6 +397,11 @@ class CheckpointStore:
         folder = self.run_dir / ("best" if which == "best" else "checkpoints")
         steps = sorted(manager.all_steps())
         if not steps:
+            if which == "best" and self.periodic.all_steps():
+                raise RunError(
+                    f"{folder}: no best params (the folder is missing or empty); the run's "
+                    "last checkpoint is there: --which last"
+                )
             raise RunError(f"{folder}: no checkpoint yet (has the run saved anything?)")
         for step in reversed(steps):
             try:

@@ -669,6 +669,13 @@ def sigint_ignored() -> Iterator[None]:
 def _plot_curve(out: Path, metrics_path: Path) -> None:
     from modqn.plots import plot_training_curves
 
+    if not read_metrics(metrics_path):  # metrics.csv lost (said on resume): nothing to draw
+        warnings.warn(
+            f"{metrics_path} holds no episodes: {out / 'training_curve.png'} is not drawn",
+            ckpt.RunWarning,
+            stacklevel=2,
+        )
+        return
     plot_training_curves({out.name or "run": [metrics_path]}, out / "training_curve.png")
 
 

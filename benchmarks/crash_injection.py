@@ -1,0 +1,162 @@
+"""Crash injection: kill -9 short smoke trainings at random moments, resume each, and compare
+with an uninterrupted run.
+
+Every try starts `modqn train --preset smoke` in a new process and kills it with SIGKILL:
+one try in three as soon as its first periodic save begins (an Orbax temporary folder, or
+best params without a periodic checkpoint), the others after a random delay up to the
+uninterrupted run's own duration. Each killed run is then resumed with `modqn train --resume`
+and compared with the uninterrupted one: metrics.csv byte for byte, and the last and best
+params by checksum. Prints the tries and how many resumed identical.
+
+    PYTHONPATH=src python benchmarks/crash_injection.py --tries 12
+
+The processes share one persistent XLA compilation cache (in the work folder), so each one
+loads the training program instead of compiling it again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _env(cache: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    return env
+
+
+def _train(args: list[str], env: dict[str, str]) -> subprocess.Popen:
+    command = [sys.executable, "-m", "modqn.cli", "train", "--no-progress", *args]
+    return subprocess.Popen(
+        command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _in_first_save(run: Path) -> bool:
+    """Whether the run's first periodic save has begun and not finished."""
+    periodic, best = run / "checkpoints", run / "best"
+    try:
+        names = [p.name for p in periodic.iterdir()] if periodic.is_dir() else []
+        best_names = [p.name for p in best.iterdir()] if best.is_dir() else []
+    except OSError:
+        return False
+    if any(n.isdigit() for n in names):
+        return False
+    return any("tmp" in n for n in names + best_names) or any(n.isdigit() for n in best_names)
+
+
+def _fingerprint(run: Path) -> str:
+    import numpy as np
+
+    from modqn.checkpoint import load_run
+
+    digest = hashlib.sha256((run / "metrics.csv").read_bytes())
+    for which in ("last", "best"):
+        for leaf in __import__("jax").tree.leaves(load_run(run, which).params):
+            digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return digest.hexdigest()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--tries", type=int, default=12)
+    parser.add_argument("--steps", type=int, default=400, help="train.total-steps of each run")
+    parser.add_argument("--seed", type=int, default=0, help="of the kill moments")
+    parser.add_argument("--work", type=Path, default=None, help="folder (default: a temporary one)")
+    parser.add_argument("--keep", action="store_true", help="keep the work folder")
+    args = parser.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="modqn-crash-"))
+    work.mkdir(parents=True, exist_ok=True)
+    env = _env(work / "xla-cache")
+    rng = random.Random(args.seed)
+    common = ["--preset", "smoke", "--train.total-steps", str(args.steps)]
+
+    reference = work / "reference"
+    shutil.rmtree(reference, ignore_errors=True)
+    _train([*common, "--out", str(reference)], env).wait()  # fills the compilation cache
+    shutil.rmtree(reference)
+    started = time.perf_counter()
+    proc = _train([*common, "--out", str(reference)], env)
+    if proc.wait() != 0:
+        print(f"the uninterrupted run failed:\n{proc.stderr.read()}")
+        return 1
+    duration = time.perf_counter() - started
+    expected = _fingerprint(reference)
+    print(f"uninterrupted run: {duration:.1f} s; fingerprint {expected[:16]}")
+
+    counts = {"tries": 0, "identical": 0, "first_save": 0, "finished_before_kill": 0}
+    failures = []
+    for i in range(args.tries):
+        run = work / f"try-{i}"
+        shutil.rmtree(run, ignore_errors=True)
+        targeted = i % 3 == 0
+        proc = _train([*common, "--out", str(run)], env)
+        deadline = time.perf_counter() + (duration * 1.5 if targeted else rng.uniform(0, duration))
+        while proc.poll() is None and time.perf_counter() < deadline:
+            if targeted and _in_first_save(run):
+                break
+            time.sleep(0.0005 if targeted else 0.01)
+        in_first_save = _in_first_save(run)
+        if proc.poll() is None:
+            proc.kill()
+            moment = "during the first save" if in_first_save else "mid-run"
+        else:
+            moment = "after it finished"
+            counts["finished_before_kill"] += 1
+        proc.wait()
+        counts["tries"] += 1
+        counts["first_save"] += in_first_save
+        resumed = subprocess.run(
+            [sys.executable, "-m", "modqn.cli", "train", "--resume", str(run), "--no-progress"],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        if not (run / "run.json").exists() and resumed.returncode != 0:
+            # killed before run.json: the same command starts the run again
+            resumed = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "modqn.cli",
+                    "train",
+                    "--no-progress",
+                    *common,
+                    "--out",
+                    str(run),
+                ],
+                env=env,
+                capture_output=True,
+                text=True,
+            )
+        same = resumed.returncode == 0 and _fingerprint(run) == expected
+        counts["identical"] += same
+        result = "identical" if same else f"DIFFERENT (rc {resumed.returncode})"
+        print(f"try {i}: killed {moment}; resumed {result}", flush=True)
+        if not same:
+            failures.append((i, resumed.stderr[-2000:]))
+    print(
+        f"tries {counts['tries']}, identical resumes {counts['identical']} "
+        f"(killed during the first save: {counts['first_save']}, finished before the kill: "
+        f"{counts['finished_before_kill']})"
+    )
+    for i, err in failures:
+        print(f"--- try {i} ---\n{err}")
+    if not args.keep and args.work is None:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0 if not failures else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
