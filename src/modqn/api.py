@@ -41,7 +41,9 @@ def train(
         config = config.replace(env=dataclasses.replace(config.env, id=bound.spec.id))
     from modqn.runner import train_run
 
-    path = train_run(config, Path(out), seeds, seed, resume, force, progress)
+    path = train_run(
+        config, Path(out), seeds=seeds, seed=seed, resume=resume, force=force, progress=progress
+    )
     return load_run(path)
 
 

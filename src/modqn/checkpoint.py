@@ -23,6 +23,7 @@ restore compares). Checkpoints written before packing (items `state` and `params
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
@@ -72,11 +73,43 @@ class Run:
         return "dv" if self.config.train.decision_values else "nodv"
 
 
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` so that a crash at any moment leaves either the old file or the
+    new one: a temporary file beside it, flushed to disk (fsync), then renamed over it, and the
+    folder synced so that the rename survives a power cut. A failed write leaves no temporary
+    file behind."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _sync_folder(path.parent)
+
+
+def _sync_folder(folder: Path) -> None:
+    """fsync a folder (its entries: a rename), where the platform allows it."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems and platforms cannot sync a folder
+        pass
+    finally:
+        os.close(fd)
+
+
 def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON through a temporary file and an atomic rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    """Write JSON atomically (`write_atomic`)."""
+    write_atomic(path, json.dumps(data, indent=2).encode())
 
 
 def make_folder(path: Path, what: str) -> Path:
@@ -124,9 +157,11 @@ def read_run_info(path: Path, check_seeds: bool = True) -> dict:
     if not info_path.exists():
         raise RunError(f"{path}: not a modqn run folder (no run.json)")
     try:
-        info = json.loads(info_path.read_text())
-    except json.JSONDecodeError as error:
-        raise RunError(f"{info_path}: unreadable ({error})") from error
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:  # JSONDecodeError and UnicodeDecodeError among them
+        raise RunError(f"{info_path}: unreadable ({describe_error(error)})") from error
+    if not isinstance(info, dict):
+        raise RunError(f"{info_path}: unreadable (not a JSON object)")
     if info.get("format") != RUN_FORMAT:
         raise RunError(f"{info_path}: not a modqn run (format {info.get('format')!r})")
     seeds = info.get("seeds")
@@ -141,9 +176,28 @@ def read_run_info(path: Path, check_seeds: bool = True) -> dict:
 def read_config(path: Path) -> Config:
     config_path = Path(path) / "config.json"
     try:
-        return Config.from_dict(json.loads(config_path.read_text()))
-    except (OSError, json.JSONDecodeError, ConfigError) as error:
-        raise RunError(f"{config_path}: cannot read the run's config ({error})") from error
+        return Config.from_dict(json.loads(config_path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, ConfigError) as error:
+        why = error if isinstance(error, ConfigError) else describe_error(error)
+        raise RunError(f"{config_path}: cannot read the run's config ({why})") from error
+
+
+def describe_error(error: BaseException) -> str:
+    """One line for what went wrong reading or writing a file: the operating system's words
+    for an OSError anywhere in the chain of causes (No space left on device, Permission
+    denied), 'not UTF-8' for undecodable bytes, else the error's type and first line."""
+    seen = set()
+    cause: BaseException | None = error
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        if isinstance(cause, OSError) and cause.strerror:
+            where = f" ({cause.filename})" if cause.filename else ""
+            return f"{cause.strerror}{where}"
+        if isinstance(cause, UnicodeDecodeError):
+            return f"not UTF-8: byte {cause.object[cause.start]:#04x} at position {cause.start}"
+        cause = cause.__cause__ or cause.__context__
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0]}" if text else type(error).__name__
 
 
 def _manager(directory: Path, keep: int, read_only: bool = False) -> ocp.CheckpointManager:
@@ -213,9 +267,16 @@ class CheckpointStore:
         """Save the training state and the best params at `step` (both atomic), each packed
         array with its checksum in the checkpoint's meta."""
         best = {"packed_params": pack_tree(best_params)}
-        self.best.save(step, args=_save_args(best, meta), force=True)
         periodic = {"packed_state": pack_tree(state), "packed_params": pack_tree(params)}
-        self.periodic.save(step, args=_save_args(periodic, meta), force=True)
+        for manager, items in ((self.best, best), (self.periodic, periodic)):
+            try:
+                manager.save(step, args=_save_args(items, meta), force=True)
+            except Exception as error:  # noqa: BLE001 - Orbax's, the file system's: one line
+                folder = Path(manager.directory) / str(step)
+                raise RunError(
+                    f"{folder}: saving the checkpoint failed ({describe_error(error)}); the "
+                    "checkpoints before it are kept"
+                ) from error
 
     def _restore(self, manager, step: int, trees: dict[str, Any], meta: bool = False) -> dict:
         """The items `trees` names ({'state' or 'params': a tree like it}) of checkpoint
@@ -253,8 +314,9 @@ class CheckpointStore:
         lies past the one resumed from is moved to `set_aside/` (unless read-only). Without
         best params up to that step (runs written by versions that kept only the newest), that
         checkpoint's own params stand in for them and model selection starts again, with a
-        warning. Returns None when there is no checkpoint; raises RunError when every one is
-        damaged (starting afresh would replace the run's metrics).
+        warning. Returns None when there is no checkpoint (best params saved by a run stopped
+        during its first save are set aside then: training saves that step again); raises
+        RunError when every one is damaged (starting afresh would replace the run's metrics).
         """
         steps = self.steps()
         for step in reversed(steps):
@@ -265,12 +327,6 @@ class CheckpointStore:
                 if best is None:
                     best = self._restore(self.periodic, step, {"params": params_like})["params"]
                     meta["best_score"] = [-float("inf")] * len(meta["best_score"])
-                    warnings.warn(
-                        f"{self.run_dir / 'best'} has no best params up to step {step}; the "
-                        f"params of checkpoint {step} stand in, and model selection starts again",
-                        RunWarning,
-                        stacklevel=2,
-                    )
             except Exception as error:  # noqa: BLE001 - any failure means this step is unusable
                 _ignore_closed_event_loop()
                 warnings.warn(
@@ -288,6 +344,8 @@ class CheckpointStore:
                 f"{self.run_dir / 'checkpoints'}: every checkpoint is damaged ({steps}); "
                 "--force trains the run again from the start"
             )
+        if not self.read_only:  # stopped during its first save: best params, no state
+            self._set_aside_after(0)
         return None
 
     def _set_aside_after(self, step: int) -> None:
@@ -315,11 +373,26 @@ class CheckpointStore:
             self.best.reload()
 
     def _restore_best(self, step: int, params_like):
-        """The newest best params saved at or before `step`, or None if there are none."""
+        """The newest best params saved at or before `step`, or None (said) if there are none
+        or they are damaged: the checkpoint's own params then stand in for them."""
         best_steps = [s for s in self.best.all_steps() if s <= step]
-        if not best_steps:
-            return None
-        return self._restore(self.best, max(best_steps), {"params": params_like})["params"]
+        folder = self.run_dir / "best"
+        why = f"{folder} has no best params up to step {step}"
+        if best_steps:
+            try:
+                return self._restore(self.best, max(best_steps), {"params": params_like})["params"]
+            except Exception as error:  # noqa: BLE001 - the periodic checkpoint is still good
+                _ignore_closed_event_loop()
+                why = (
+                    f"best params {folder / str(max(best_steps))} are damaged "
+                    f"({type(error).__name__}: {error})"
+                )
+        warnings.warn(
+            f"{why}; the params of checkpoint {step} stand in, and model selection starts again",
+            RunWarning,
+            stacklevel=3,
+        )
+        return None
 
     def restore_params(self, which: Literal["best", "last"], params_like):
         """The best or the newest params, falling back past damaged checkpoints."""
@@ -327,6 +400,11 @@ class CheckpointStore:
         folder = self.run_dir / ("best" if which == "best" else "checkpoints")
         steps = sorted(manager.all_steps())
         if not steps:
+            if which == "best" and self.periodic.all_steps():
+                raise RunError(
+                    f"{folder}: no best params (the folder is missing or empty); the run's "
+                    "last checkpoint is there: --which last"
+                )
             raise RunError(f"{folder}: no checkpoint yet (has the run saved anything?)")
         for step in reversed(steps):
             try:

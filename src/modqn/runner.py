@@ -6,6 +6,10 @@ import contextlib
 import csv
 import dataclasses
 import functools
+import hashlib
+import io
+import json
+import os
 import shutil
 import signal
 import threading
@@ -121,18 +125,28 @@ def check_run_args(seeds: int, seed: int, resume: bool, force: bool) -> None:
         raise ConfigError("--resume and --force: choose one")
 
 
-def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bool, force: bool):
+def prepare_run_dir(
+    out: Path,
+    config: Config,
+    seeds: int,
+    seed: int,
+    resume: bool,
+    force: bool,
+    accept_config_changes: bool = False,
+):
     """Check the run folder before any work; returns whether an existing run is resumed.
 
     A folder that exists is never overwritten unless `force`; `resume` requires a run whose
-    config matches in everything but the total number of steps.
+    config matches in everything but the total number of steps, and whose config.json is as
+    the run wrote it (its checksum in run.json), unless `accept_config_changes`: then any
+    change that keeps the shapes of the training state is taken.
     """
     out = Path(out)
     check_run_args(seeds, seed, resume, force)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"out: {out} is a file, not a run folder")
     check_not_in_use(out)
-    if out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
+    if out.exists() and not _only_leftovers(out):
         if resume:
             info = ckpt.read_run_info(out)
             old = ckpt.read_config(out)
@@ -140,15 +154,21 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
             same_length = old.replace(
                 train=dataclasses.replace(old.train, total_steps=config.train.total_steps)
             )
-            if same_length != config:
-                changed = ", ".join(
-                    f"{name} (the run: {a!r}, now: {b!r})"
-                    for name, a, b in _differences(same_length, config)
-                )
+            edited = _edits(info, old)
+            if edited and not accept_config_changes:
                 raise ConfigError(
-                    f"resuming {out}: the run was made with a different config: {changed}; "
-                    "resume with the same settings (only train.total_steps may grow)"
+                    f"resuming {out}: {out / 'config.json'} was edited since the run wrote it: "
+                    f"{_said(edited)}; pass --accept-config-changes to resume with the edit, "
+                    "or undo it"
                 )
+            if same_length != config and not accept_config_changes:
+                raise ConfigError(
+                    f"resuming {out}: the run was made with a different config: "
+                    f"{_said(_differences(same_length, config))}; resume with the same settings "
+                    "(only train.total_steps may grow), or pass --accept-config-changes"
+                )
+            if accept_config_changes and (edited or same_length != config):
+                _check_same_state_shapes(out, _recorded_config(info, old), config, seeds)
             if len(info["seeds"]) != seeds or info["seed"] != seed:
                 raise ConfigError(
                     f"resuming {out}: the run has seeds {info['seeds']} (base {info['seed']}), "
@@ -160,6 +180,7 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                     f"resuming {out}: train.total_steps {config.train.total_steps} is below the "
                     f"{done} steps the run has done (it may only grow)"
                 )
+            _check_checkpoints_kept(out, done)
             return True
         if not force:
             raise ConfigError(
@@ -180,6 +201,11 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                 else:
                     path.unlink()
     elif resume:
+        if out.exists():
+            raise ConfigError(
+                f"--resume {out}: nothing of a run was saved there (a start that failed); "
+                "start it again without --resume"
+            )
         raise ConfigError(f"--resume {out}: no run there to resume")
     for above in out.absolute().parents:  # the folder is created by the caller, when it starts
         if above.exists():
@@ -187,6 +213,81 @@ def prepare_run_dir(out: Path, config: Config, seeds: int, seed: int, resume: bo
                 raise ConfigError(f"out: cannot create the folder {out} ({above} is a file)")
             break
     return False
+
+
+def config_checksum(config: Config) -> str:
+    """SHA-256 of a config's JSON (keys sorted): run.json records it beside a copy of the
+    config, so that an edit of config.json is seen on resume."""
+    text = json.dumps(config.to_dict(), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _recorded_config(info: dict, fallback: Config) -> Config:
+    """The config run.json recorded (runs that recorded none: `fallback`)."""
+    try:
+        return Config.from_dict(info["config"])
+    except (KeyError, TypeError, ValueError, ConfigError):
+        return fallback
+
+
+def _edits(info: dict, current: Config) -> list[tuple[str, object, object]]:
+    """The fields of config.json (`current`) changed since the run wrote it: none when its
+    checksum is run.json's (or run.json has none: a run written before checksums)."""
+    recorded = info.get("config_sha256")
+    if recorded is None or recorded == config_checksum(current):
+        return []
+    changed = _differences(_recorded_config(info, current), current)
+    return changed or [("config.json", f"checksum {recorded[:12]}", "another")]
+
+
+def _said(differences: list[tuple[str, object, object]]) -> str:
+    return ", ".join(f"{name} (the run: {a!r}, now: {b!r})" for name, a, b in differences)
+
+
+def _check_same_state_shapes(out: Path, old: Config, new: Config, seeds: int) -> None:
+    """Changes a resume takes must keep the training state's shapes (the checkpoint's)."""
+    init_old, init_new = compiled_trainer(old)[0], compiled_trainer(new)[0]
+    keys = jax.eval_shape(lambda: seed_keys(0, seeds))
+    a, b = jax.eval_shape(init_old, keys), jax.eval_shape(init_new, keys)
+    if jax.tree.structure(a) != jax.tree.structure(b) or any(
+        (x.shape, x.dtype) != (y.shape, y.dtype)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    ):
+        raise ConfigError(
+            f"resuming {out}: the changes {_said(_differences(old, new))} change the shapes of "
+            "the training state, so its checkpoints cannot be resumed with them; train a new "
+            "run instead"
+        )
+
+
+def _only_leftovers(folder: Path) -> bool:
+    """Whether `folder` holds nothing but what a start that failed before writing run.json
+    leaves: the lock, temporary files of atomic writes (.NAME.tmp) and empty folders. Such a
+    folder is started in as if it were empty."""
+    for path in folder.iterdir():
+        if path.name == LOCK_NAME or (path.name.startswith(".") and path.name.endswith(".tmp")):
+            continue
+        if path.is_dir() and not path.is_symlink() and _only_leftovers(path):
+            continue
+        return False
+    return True
+
+
+def _check_checkpoints_kept(out: Path, done: int) -> None:
+    """A run whose run.json says steps were done must still have a periodic checkpoint:
+    resuming without one would start again from step 0 over the run's metrics and best
+    params. (A damaged checkpoint is there: the restore falls back past it, or says so.)"""
+    folder = out / "checkpoints"
+    if done == 0:
+        return
+    if folder.is_dir() and any(p.name.isdigit() for p in folder.iterdir()):
+        return
+    missing = f"{folder} is missing" if not folder.exists() else f"{folder} holds no checkpoint"
+    raise ckpt.RunError(
+        f"resuming {out}: run.json says {done} steps were done, but {missing}; nothing was "
+        f"changed. Put the checkpoints back to resume, or train again from step 0 with "
+        f"--force --out {out} (which replaces the run; move the folder away first to keep it)"
+    )
 
 
 def _differences(a: Config, b: Config) -> list[tuple[str, object, object]]:
@@ -312,11 +413,49 @@ def _truncate_metrics(path: Path, step: int, columns: list[str]) -> list[dict]:
             )
             rows = rows[:index]
     rows = [r for r in rows if int(r["env_step"]) <= step]
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        writer.writerows([[r[c] for c in columns] for r in rows])
+    text = _metrics_text(rows, columns)
+    if Path(path).exists():
+        original = Path(path).read_bytes()
+        if original != text:  # rows past the checkpoint, or a cut line: kept, not deleted
+            aside = _set_aside_path(Path(path).parent, "metrics", ".csv")
+            ckpt.write_atomic(aside, original)
+            warnings.warn(
+                f"resuming from step {step}: {path} as it was (with rows past that step, "
+                f"which training writes again, or a line cut short) is moved to {aside}",
+                ckpt.RunWarning,
+                stacklevel=3,
+            )
+    ckpt.write_atomic(path, text)
     return rows
+
+
+def _metrics_text(rows: list[dict], columns: list[str]) -> bytes:
+    """metrics.csv's bytes: the header and `rows` (dicts of `columns`)."""
+    buffer = io.StringIO(newline="")
+    writer = csv.writer(buffer)
+    writer.writerow(columns)
+    writer.writerows([[r[c] for c in columns] for r in rows])
+    return buffer.getvalue().encode()
+
+
+def _set_aside_path(run_dir: Path, stem: str, suffix: str) -> Path:
+    """A new path in `run_dir/set_aside` for a file set aside: `stem` + `suffix`, or with
+    .1, .2, ... before the suffix when an earlier resume set one aside already."""
+    folder = ckpt.make_folder(run_dir / "set_aside", "set_aside")
+    target, n = folder / f"{stem}{suffix}", 1
+    while target.exists():
+        target, n = folder / f"{stem}.{n}{suffix}", n + 1
+    return target
+
+
+def _append_metrics(path: Path, rows: list[list]) -> None:
+    """Append rows to metrics.csv, flushed to disk before the chunk's checkpoint is saved. A
+    crash while appending can cut the last line short only; a resume drops it (and sets the
+    file as it was aside)."""
+    with open(path, "a", newline="") as f:
+        csv.writer(f).writerows(rows)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def select_best(recent: list[list[float]], best_score: list[float], window: int):
@@ -344,9 +483,11 @@ def train_run(
     resume: bool = False,
     force: bool = False,
     progress: bool = True,
+    accept_config_changes: bool = False,
 ) -> Path:
     """Train `seeds` seeds of `config` in one program (`train.seed_layout`), writing the run
-    folder `out`.
+    folder `out`. A resume refuses a config that differs from the run's (an edit of its
+    config.json included) unless `accept_config_changes` (`prepare_run_dir`).
 
     A fresh run starts the modules of `train.init_modules` (online and target networks) from
     the runs named there; a resumed run continues from its own checkpoint (or, stopped before
@@ -366,35 +507,61 @@ def train_run(
     if config.train.init_modules and not resume:
         # Loaded before the folder is touched: a bad source never costs an existing run.
         modules = initial_modules(config, seeds, replacing=out if force else None)
-    resuming = prepare_run_dir(out, config, seeds, seed, resume, force)
+    resuming = prepare_run_dir(out, config, seeds, seed, resume, force, accept_config_changes)
     ckpt.make_folder(out, "out")
+    info = {
+        "format": ckpt.RUN_FORMAT,
+        "version": ckpt.RUN_VERSION,
+        "seeds": list(range(seed, seed + seeds)),
+        "seed": seed,
+        "variant": "dv" if config.train.decision_values else "nodv",
+        "status": "running",
+        "steps_done": 0,
+        "config_sha256": config_checksum(config),  # of config.json, with this copy of it
+        "config": config.to_dict(),
+        "env": spec.to_dict(),
+    }
     with hold_run(out):
-        return _train_in_folder(config, spec, out, seeds, seed, resuming, modules, progress)
+        try:
+            if not resuming:  # first: from now on the folder is a run that --resume continues
+                ckpt.write_json_atomic(out / "run.json", info)
+                ckpt.write_json_atomic(out / "config.json", config.to_dict())
+            return _train_in_folder(config, spec, out, info, resuming, modules, progress)
+        except Exception as error:
+            reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
+            _mark_failed(out, reason)
+            if isinstance(error, OSError):
+                raise ckpt.RunError(f"{out}: training failed ({reason})") from error
+            raise
+
+
+def _mark_failed(out: Path, reason: str) -> None:
+    """run.json says `failed`, and why, when the run it says is running died of an error (a
+    resume refused before it began leaves run.json as it was). Where even that cannot be
+    written (a full disk), the error itself is what the user sees."""
+    try:
+        info = ckpt.read_run_info(out, check_seeds=False)
+    except ckpt.RunError:
+        return
+    if info.get("status") != "running":  # diverged (said already), or never restarted
+        return
+    with contextlib.suppress(OSError):
+        ckpt.write_json_atomic(out / "run.json", info | {"status": "failed", "error": reason})
 
 
 def _train_in_folder(
     config: Config,
     spec: EnvSpec,
     out: Path,
-    seeds: int,
-    seed: int,
+    info: dict,
     resuming: bool,
     modules: dict,
     progress: bool,
 ) -> Path:
     """`train_run` once its folder is checked and held: train, save, select, report."""
     tc = config.train
-    seed_ids = list(range(seed, seed + seeds))
-    info = {
-        "format": ckpt.RUN_FORMAT,
-        "version": ckpt.RUN_VERSION,
-        "seeds": seed_ids,
-        "seed": seed,
-        "variant": "dv" if config.train.decision_values else "nodv",
-        "status": "running",
-        "steps_done": 0,
-        "env": spec.to_dict(),
-    }
+    seed_ids = info["seeds"]
+    seeds, seed = len(seed_ids), info["seed"]
     columns = metric_columns(spec.objectives)
     init, run_chunk = trainer_for(config)
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
@@ -407,6 +574,8 @@ def _train_in_folder(
         if tc.init_modules:
             state = committed(with_modules(state, modules or initial_modules(config, seeds)))
         step, rows, best_score, counts = 0, [], [-np.inf] * seeds, [0] * seeds
+        if resuming:  # rows of the steps trained again are set aside, not deleted
+            _truncate_metrics(metrics_path, 0, columns)
         best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
     else:
         step, state, best_params, meta = restored
@@ -416,8 +585,7 @@ def _train_in_folder(
     # Written once the checkpoint is restored: a resume that fails leaves the run as it was.
     ckpt.write_json_atomic(out / "config.json", config.to_dict())
     if not rows and step == 0:
-        with open(metrics_path, "w", newline="") as f:
-            csv.writer(f).writerow(columns)
+        ckpt.write_atomic(metrics_path, _metrics_text([], columns))
     info["steps_done"] = step
     ckpt.write_json_atomic(out / "run.json", info)
 
@@ -440,8 +608,7 @@ def _train_in_folder(
                 )
             new_rows = episode_rows(metrics, step, tc.num_envs, seed_ids, counts)
             step += tc.chunk_steps
-            with open(metrics_path, "a", newline="") as f:
-                csv.writer(f).writerows(new_rows)
+            _append_metrics(metrics_path, new_rows)
             rows += [dict(zip(columns, map(str, r), strict=True)) for r in new_rows]
             take, best_score = select_best(
                 _recent_totals(rows, seed_ids, tc.best_window), best_score, tc.best_window
@@ -474,23 +641,71 @@ def _train_in_folder(
     return out
 
 
+STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+"""The signals that stop a command as Ctrl-C does (those the platform has)."""
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised where the signal arrives: it takes Ctrl-C's path (the last
+    complete checkpoint kept, the run marked interrupted)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_stopped(signum, frame) -> None:
+    raise Stopped(signum)
+
+
 @contextlib.contextmanager
-def sigint_ignored() -> Iterator[None]:
-    """Ctrl-C ignored for the block (the work that follows a first one: saying where the run
-    stands, closing the store); as it was after. Only the main thread can set it."""
+def stopping_on_signals() -> Iterator[None]:
+    """For the block, SIGTERM and SIGHUP raise `Stopped` and SIGINT raises KeyboardInterrupt,
+    also in a process started with SIGINT ignored (a background job of a shell script, which
+    `kill -INT` should still stop); the handlers are as they were after. Only the main thread
+    can set them: elsewhere the block runs as it is."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = {}
+    for signum in STOP_SIGNALS:
+        handler = signal.default_int_handler if signum == signal.SIGINT else _raise_stopped
+        previous[signum] = signal.signal(signum, handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+@contextlib.contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """Ctrl-C (and SIGTERM, SIGHUP) ignored for the block (the work that follows a first one:
+    saying where the run stands, closing the store); as it was after. Only the main thread
+    can set it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {signum: signal.signal(signum, signal.SIG_IGN) for signum in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def _plot_curve(out: Path, metrics_path: Path) -> None:
     from modqn.plots import plot_training_curves
 
+    if not read_metrics(metrics_path):  # metrics.csv lost (said on resume): nothing to draw
+        warnings.warn(
+            f"{metrics_path} holds no episodes: {out / 'training_curve.png'} is not drawn",
+            ckpt.RunWarning,
+            stacklevel=2,
+        )
+        return
     plot_training_curves({out.name or "run": [metrics_path]}, out / "training_curve.png")
 
 
