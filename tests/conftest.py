@@ -77,6 +77,8 @@ def pytest_sessionfinish(session):
 
 
 jax.config.update("jax_compilation_cache_dir", _cache_dir())
+# The processes tests start (`python -c "import modqn ..."`) use it too, not the user's cache.
+os.environ["MODQN_CACHE_DIR"] = _cache_dir()
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 

@@ -1,5 +1,7 @@
 """Modular multi-objective deep RL with decision values, and the Cleaner benchmark."""
 
+from modqn import compile_cache
+
 
 def _register_envs() -> None:
     """Register cleaner-v0 and cleaner-sum-v0 with Gymnasium (entry points load lazily)."""
@@ -26,3 +28,4 @@ def _register_envs() -> None:
 
 
 _register_envs()
+compile_cache.enable()

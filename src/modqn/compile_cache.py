@@ -1,0 +1,72 @@
+"""A persistent JAX compilation cache, on from `import modqn` unless MODQN_CACHE_DIR=off."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+ENV = "MODQN_CACHE_DIR"
+"""Where the cache lives (default `$XDG_CACHE_HOME/modqn/jax`, or `~/.cache/modqn/jax`);
+`off` leaves JAX's compilation cache as it is (off unless the user set one)."""
+
+MIN_COMPILE_S = 0.1
+"""Programs that compiled at least this long are stored (JAX's default, 1 s, keeps out most of
+the environment's programs, each a fraction of a second and together seconds)."""
+
+MAX_BYTES = 2 * 1024**3
+"""The cache's size bound: the least recently used programs go past it. A bound also makes JAX
+take a file lock around each read and write, so that processes sharing the folder never read
+an entry another is writing."""
+
+_JAX_OWN = (
+    "JAX_COMPILATION_CACHE_DIR",
+    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+    "JAX_COMPILATION_CACHE_MAX_SIZE",
+)
+
+
+def default_dir(environ: Mapping[str, str] = os.environ) -> Path:
+    """`$XDG_CACHE_HOME/modqn/jax`, or `~/.cache/modqn/jax`."""
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "modqn" / "jax"
+
+
+def settings(environ: Mapping[str, str], jax_dir: str | None, lock: bool) -> dict[str, object]:
+    """The `jax.config` updates to make: none where `MODQN_CACHE_DIR=off` or the user gave JAX a
+    cache folder (in code or JAX_COMPILATION_CACHE_DIR); each of JAX's own environment variables
+    the user set wins over modqn's value. `lock`: whether JAX can lock the folder (filelock)."""
+    chosen = environ.get(ENV, "").strip()
+    if chosen.lower() == "off" or jax_dir:
+        return {}
+    folder = Path(chosen).expanduser() if chosen else default_dir(environ)
+    updates: dict[str, object] = {
+        "jax_compilation_cache_dir": str(folder),
+        "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_S,
+    }
+    if lock:  # JAX needs filelock for a size bound, and locks only with one
+        updates["jax_compilation_cache_max_size"] = MAX_BYTES
+    return {k: v for k, v in updates.items() if k.upper() not in environ}
+
+
+def enable(environ: Mapping[str, str] = os.environ) -> str | None:
+    """Turn the cache on as `settings` says; returns the folder modqn set, or None."""
+    import jax
+
+    try:
+        import filelock  # noqa: F401
+    except ImportError:
+        lock = False
+    else:
+        lock = True
+    updates = settings(environ, jax.config.jax_compilation_cache_dir, lock)
+    path = updates.get("jax_compilation_cache_dir")
+    if path is None:
+        return None
+    try:  # private to the user: whoever can write to the cache can run code in their processes
+        Path(path).mkdir(parents=True, exist_ok=True, mode=0o700)
+    except OSError:
+        return None  # an unwritable home: run without the cache rather than fail
+    for name, value in updates.items():
+        jax.config.update(name, value)
+    return str(path)

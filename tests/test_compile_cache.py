@@ -1,0 +1,77 @@
+"""The persistent compilation cache that `import modqn` turns on: where, when not, shared."""
+
+import os
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+from modqn.compile_cache import ENV, MAX_BYTES, MIN_COMPILE_S, default_dir, settings
+
+
+def test_the_users_cache_folder_unless_moved_off_or_set_by_the_user():
+    home = os.path.expanduser("~")
+    assert default_dir({}) == Path(home) / ".cache" / "modqn" / "jax"
+    assert default_dir({"XDG_CACHE_HOME": "/x"}) == Path("/x/modqn/jax")
+    assert settings({"XDG_CACHE_HOME": "/x"}, None, lock=True) == {
+        "jax_compilation_cache_dir": "/x/modqn/jax",
+        "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_S,
+        "jax_compilation_cache_max_size": MAX_BYTES,
+    }
+    moved = settings({ENV: "/y/c", "XDG_CACHE_HOME": "/x"}, None, lock=False)
+    assert moved == {
+        "jax_compilation_cache_dir": "/y/c",
+        "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_S,
+    }  # without filelock, no size bound: JAX refuses one
+    assert settings({ENV: "off"}, None, lock=True) == {}
+    assert settings({ENV: "OFF"}, None, lock=True) == {}
+    assert settings({}, "/users/own", lock=True) == {}  # a folder the user gave JAX is theirs
+    own_threshold = {"JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    assert "jax_persistent_cache_min_compile_time_secs" not in settings(own_threshold, None, True)
+
+
+# Each process compiles one program and says how many programs it loaded from the cache; one
+# that read a damaged entry fails (JAX would warn and compile).
+_PROCESS = """
+import warnings
+import jax
+hits = []
+jax.monitoring.register_event_listener(
+    lambda event, **_: hits.append(1) if event == "/jax/compilation_cache/cache_hits" else None)
+warnings.filterwarnings("error", ".*persistent compilation cache")
+import modqn
+print(jax.config.jax_compilation_cache_dir, flush=True)
+jax.jit(lambda x: jax.numpy.sin(x) * 3 + 1)(jax.numpy.arange(7.0)).block_until_ready()
+print(len(hits))
+"""
+
+
+def test_processes_sharing_the_cache_store_and_load_its_programs(tmp_path):
+    folder = tmp_path / "cache"
+    env = dict(os.environ, **{ENV: str(folder), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"})
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+
+    def start():
+        return subprocess.Popen(
+            [sys.executable, "-c", _PROCESS], env=env, stdout=subprocess.PIPE, text=True
+        )
+
+    together = [start(), start()]  # both compile and write the same entry at once
+    outputs = [p.communicate(timeout=300)[0].split() for p in together]
+    assert [p.returncode for p in together] == [0, 0]
+    assert all(out[0] == str(folder) for out in outputs)
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert any(p.name.endswith("-cache") for p in folder.iterdir())
+    later = start()
+    out = later.communicate(timeout=300)[0].split()
+    assert later.returncode == 0 and int(out[1]) >= 1, out  # loaded, not compiled
+
+    off = subprocess.run(
+        [sys.executable, "-c", _PROCESS],
+        env=dict(env, **{ENV: "off"}),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
+    assert off.stdout.split() == ["None", "0"]
