@@ -78,6 +78,11 @@ def _compiled(config: Config):
     return init, run_chunk
 
 
+# One program each, stored in the compilation cache, instead of one small program per leaf.
+_select_seeds = jax.jit(where_leading)
+_copy = jax.jit(lambda tree: jax.tree.map(jnp.copy, tree))
+
+
 @jax.jit
 def finite_seeds(params) -> jax.Array:
     """[S] bool: whether every parameter of each seed is finite (params [S, ...])."""
@@ -377,7 +382,7 @@ def _train_in_folder(
         if tc.init_modules:
             state = committed(with_modules(state, modules or initial_modules(config, seeds)))
         step, rows, best_score, counts = 0, [], [-np.inf] * seeds, [0] * seeds
-        best_params = jax.tree.map(jnp.copy, state.learner.params)  # run_chunk donates `state`
+        best_params = _copy(state.learner.params)  # run_chunk donates `state`
     else:
         step, state, best_params, meta = restored
         best_score = [float(x) for x in meta["best_score"]]
@@ -416,7 +421,7 @@ def _train_in_folder(
             take, best_score = select_best(
                 _recent_totals(rows, seed_ids, tc.best_window), best_score, tc.best_window
             )
-            best_params = where_leading(jnp.asarray(take), state.learner.params, best_params)
+            best_params = _select_seeds(jnp.asarray(take), state.learner.params, best_params)
             meta = {"step": step, "best_score": best_score, "episodes": counts}
             store.save(step, state, state.learner.params, best_params, meta)
             info["steps_done"] = step
