@@ -16,6 +16,8 @@ def __getattr__(name: str):
         return getattr(api, name)
     raise AttributeError(f"module 'modqn' has no attribute {name!r}")
 
+from modqn import compile_cache
+
 
 def _register_envs() -> None:
     """Register cleaner-v0 and cleaner-sum-v0 with Gymnasium (entry points load lazily)."""
@@ -42,3 +44,4 @@ def _register_envs() -> None:
 
 
 _register_envs()
+compile_cache.enable()
