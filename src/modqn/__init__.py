@@ -4,6 +4,8 @@
 `modqn.load(run_dir)` returns its policy (`modqn.api`).
 """
 
+from modqn import compile_cache
+
 __all__ = ["load", "train"]
 
 
@@ -15,8 +17,6 @@ def __getattr__(name: str):
 
         return getattr(api, name)
     raise AttributeError(f"module 'modqn' has no attribute {name!r}")
-
-from modqn import compile_cache
 
 
 def _register_envs() -> None:
