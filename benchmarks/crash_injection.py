@@ -36,11 +36,12 @@ def _env(cache: Path) -> dict[str, str]:
     return env
 
 
-def _train(args: list[str], env: dict[str, str]) -> subprocess.Popen:
+def _train(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
+    """`modqn train` in a new process, its output into `log` (a pipe nobody reads while the
+    process runs would fill and stop it)."""
     command = [sys.executable, "-m", "modqn.cli", "train", "--no-progress", *args]
-    return subprocess.Popen(
-        command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-    )
+    with open(log, "w") as f:
+        return subprocess.Popen(command, env=env, stdout=f, stderr=subprocess.STDOUT)
 
 
 def _in_first_save(run: Path) -> bool:
@@ -84,16 +85,18 @@ def main() -> int:
 
     reference = work / "reference"
     shutil.rmtree(reference, ignore_errors=True)
-    _train([*common, "--out", str(reference)], env).wait()  # fills the compilation cache
+    logs = work / "logs"
+    logs.mkdir(exist_ok=True)
+    _train([*common, "--out", str(reference)], env, logs / "warm-up.log").wait()  # the cache
     shutil.rmtree(reference)
     started = time.perf_counter()
-    proc = _train([*common, "--out", str(reference)], env)
+    proc = _train([*common, "--out", str(reference)], env, logs / "reference.log")
     if proc.wait() != 0:
-        print(f"the uninterrupted run failed:\n{proc.stderr.read()}")
+        print(f"the uninterrupted run failed: see {logs / 'reference.log'}")
         return 1
     duration = time.perf_counter() - started
     expected = _fingerprint(reference)
-    print(f"uninterrupted run: {duration:.1f} s; fingerprint {expected[:16]}")
+    print(f"uninterrupted run: {duration:.1f} s; fingerprint {expected[:16]}", flush=True)
 
     counts = {"tries": 0, "identical": 0, "first_save": 0, "finished_before_kill": 0}
     failures = []
@@ -101,7 +104,7 @@ def main() -> int:
         run = work / f"try-{i}"
         shutil.rmtree(run, ignore_errors=True)
         targeted = i % 3 == 0
-        proc = _train([*common, "--out", str(run)], env)
+        proc = _train([*common, "--out", str(run)], env, logs / f"try-{i}.log")
         deadline = time.perf_counter() + (duration * 1.5 if targeted else rng.uniform(0, duration))
         while proc.poll() is None and time.perf_counter() < deadline:
             if targeted and _in_first_save(run):
