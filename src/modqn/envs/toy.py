@@ -73,7 +73,7 @@ class Corridor:
         return _one_hot(state.position, self.length), state, reward, terminated, truncated, {}
 
 
-_MOVES = jnp.array([[-1, 0], [1, 0], [0, -1], [0, 1]], jnp.int32)  # up, down, left, right
+_MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left, right (no array at import)
 
 
 @struct.dataclass
@@ -114,7 +114,8 @@ class Grid:
 
     def step(self, key, state: ToyState, action, params: ToyParams):
         del key
-        position = jnp.clip(state.position + _MOVES[action], 0, self.size - 1)
+        moves = jnp.array(_MOVES, jnp.int32)
+        position = jnp.clip(state.position + moves[action], 0, self.size - 1)
         reached = jnp.all(position[None] == self._corners(), axis=-1)
         reward = reached.astype(jnp.float32) - self.step_cost
         time = state.time + 1
