@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.checkpoint import load_run
-from modqn.env.constants import OBJECTIVE_SHORT
-from modqn.evaluation import random_baseline
-from modqn.plots import plot_training_curves
-from modqn.results import evaluate_loaded
+from modqn.envs.cleaner.constants import OBJECTIVE_SHORT
+from modqn.evaluation.plots import plot_training_curves
+from modqn.evaluation.results import evaluate_loaded
+from modqn.evaluation.rollouts import random_baseline
+from modqn.host.checkpoint import load_run
 
 # (run folder under ROOT or "joint", its row label, the priority sets it plays).
 AGENTS = (

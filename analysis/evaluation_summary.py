@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.env.constants import OBJECTIVE_SHORT
-from modqn.morl_metrics import morl_summary
-from modqn.paper_results import paper_priority_sets, paper_sums
-from modqn.reporting import Table, headline_counts, make_table
-from modqn.reproduce import random_lines, seeds_beating_random, write_reports
-from modqn.results import VARIANTS
+from modqn.apps.reproduce import random_lines, seeds_beating_random, write_reports
+from modqn.envs.cleaner.constants import OBJECTIVE_SHORT
+from modqn.evaluation.morl_metrics import morl_summary
+from modqn.evaluation.paper_results import paper_priority_sets, paper_sums
+from modqn.evaluation.reporting import Table, headline_counts, make_table
+from modqn.evaluation.results import VARIANTS
 
 SAME = ("episodes", "eval_seed", "max_steps", "which", "random_policy")
 

@@ -19,12 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.checkpoint import load_run
-from modqn.env.cleaner import Cleaner
-from modqn.env.constants import OBJECTIVE_SHORT
-from modqn.env.dynamics import touching
-from modqn.env.observation import render_observation
-from modqn.networks import make_network
+from modqn.agent.networks import make_network
+from modqn.envs.cleaner.cleaner import Cleaner
+from modqn.envs.cleaner.constants import OBJECTIVE_SHORT
+from modqn.envs.cleaner.dynamics import touching
+from modqn.envs.cleaner.observation import render_observation
+from modqn.host.checkpoint import load_run
 
 ENERGIES = (1.0, 0.6, 0.3, 0.2, 0.12, 0.06)
 MIN_CHARGER_PIXELS = 30

@@ -22,12 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modqn.checkpoint import load_run
+from modqn.agent.networks import make_network
+from modqn.agent.scalarization import scale_q
 from modqn.config import check_priorities
-from modqn.env.constants import NUM_ACTIONS, OBJECTIVE_SHORT
-from modqn.networks import make_network
-from modqn.scalarization import scale_q
-from modqn.video import run_trace
+from modqn.envs.cleaner.constants import NUM_ACTIONS, OBJECTIVE_SHORT
+from modqn.evaluation.video import run_trace
+from modqn.host.checkpoint import load_run
 
 
 def _shares(indices: np.ndarray) -> str:

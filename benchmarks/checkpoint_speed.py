@@ -15,11 +15,11 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from modqn.checkpoint import CheckpointStore
+from modqn.agent.loop import seed_keys
 from modqn.config import Config
-from modqn.loop import seed_keys
-from modqn.packed import pack_tree
-from modqn.runner import compiled_trainer
+from modqn.host.checkpoint import CheckpointStore
+from modqn.host.packed import pack_tree
+from modqn.host.runner import compiled_trainer
 
 
 def _per_array_save(manager, step, state, params, meta) -> None:

@@ -23,7 +23,8 @@ import json
 import jax
 import numpy as np
 
-from modqn.bench.train_bench import (
+from modqn.agent.networks import count_update_flops
+from modqn.apps.bench.train_bench import (
     BATCH_SIZE,
     best_ms,
     loop_timer,
@@ -34,7 +35,6 @@ from modqn.bench.train_bench import (
     update_in_loop_call,
 )
 from modqn.config import Config, NetworkConfig
-from modqn.networks import count_update_flops
 
 CONVS = ("mixed", "lax", "im2col", "flax")
 

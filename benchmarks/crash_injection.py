@@ -60,7 +60,7 @@ def _in_first_save(run: Path) -> bool:
 def _fingerprint(run: Path) -> str:
     import numpy as np
 
-    from modqn.checkpoint import load_run
+    from modqn.host.checkpoint import load_run
 
     digest = hashlib.sha256((run / "metrics.csv").read_bytes())
     for which in ("last", "best"):

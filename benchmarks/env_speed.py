@@ -2,7 +2,7 @@
 
 import argparse
 
-from modqn.bench.env_bench import DEFAULT_BATCH_SIZES, run_env_bench
+from modqn.apps.bench.env_bench import DEFAULT_BATCH_SIZES, run_env_bench
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)

@@ -12,7 +12,7 @@ import time
 import jax
 import numpy as np
 
-from modqn.bench.train_bench import update_call
+from modqn.apps.bench.train_bench import update_call
 from modqn.config import Config
 
 FROZEN = ((), ("rg",), ("ca", "fc"))

@@ -16,9 +16,9 @@ import time
 import jax
 import numpy as np
 
+from modqn.agent.loop import seed_keys
 from modqn.config import Config
 from modqn.host.gym_loop import HostEnvs, gym_spec, host_trainer
-from modqn.loop import seed_keys
 
 
 def main() -> None:

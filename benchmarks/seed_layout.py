@@ -16,7 +16,7 @@ import json
 
 import numpy as np
 
-from modqn.bench.train_bench import pinned_at_once
+from modqn.apps.bench.train_bench import pinned_at_once
 
 
 def main() -> None:

@@ -41,7 +41,7 @@ def _main() -> None:
     else:
         import numpy as np
 
-        from modqn.checkpoint import load_run
+        from modqn.host.checkpoint import load_run
         from modqn.policy import MODQNPolicy
 
         times["import"] = time.perf_counter() - t0

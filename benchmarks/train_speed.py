@@ -2,7 +2,7 @@
 
 import argparse
 
-from modqn.bench.train_bench import run_train_bench
+from modqn.apps.bench.train_bench import run_train_bench
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)

@@ -10,7 +10,7 @@ environment's step), in one process or in several; XLA's persistent cache, one f
 session's processes (`CACHE`), lets the second compile of an identical program load the first
 one's executable instead of compiling again.
 
-XLA_FLAGS is part of the cache's key. It sets the one flag that `modqn.parallel` changes for a
+XLA_FLAGS is part of the cache's key. It sets the one flag that `modqn.host.parallel` changes for a
 worker on one core to that flag's default: a worker keeps a flag its caller set, so the workers
 of tests/test_parallel.py compile this process's programs and load them from the cache. That
 file checks the one-core flags, and that they give the same numbers, on its own.

@@ -10,11 +10,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from modqn.agent.learner import init_learner, make_update
+from modqn.agent.networks import make_network
+from modqn.agent.replay import Transition
 from modqn.config import Config
-from modqn.env.cleaner import CLEANER_SPEC
-from modqn.learner import init_learner, make_update
-from modqn.networks import make_network
-from modqn.replay import Transition
+from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 
 SEEDS = 2
 

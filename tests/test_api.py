@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import modqn
-from modqn.checkpoint import load_run
 from modqn.cli import main
 from modqn.config import Config, ConfigError
 from modqn.envs import EnvSpecError
 from modqn.envs.toy import Corridor
+from modqn.host.checkpoint import load_run
 
 SMOKE = ["train", "--preset", "smoke", "--no-progress", "--train.total-steps", "200"]
 

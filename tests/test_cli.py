@@ -12,15 +12,16 @@ import pytest
 
 from modqn.cli import main, parse_priorities
 from modqn.config import ConfigError
-from modqn.paper_results import PAPER_PRIORITY_SETS
+from modqn.evaluation.paper_results import PAPER_PRIORITY_SETS
 
 
 def test_importing_modqn_leaves_jax_to_be_configured():
     # No module starts JAX's backend when imported: `modqn` sets XLA_FLAGS before it starts
     # (`use_one_core_xla_flags`), and a user can still configure JAX after importing modqn.
     code = (
-        "import jax, modqn, modqn.cli, modqn.env.gym_env, modqn.runner, modqn.reproduce, "
-        "modqn.evaluation, modqn.play, modqn.video, modqn.bench.train_bench; "
+        "import jax, modqn, modqn.cli, modqn.envs.cleaner.gym_env, modqn.host.runner, "
+        "modqn.apps.reproduce, modqn.evaluation.rollouts, modqn.apps.play, "
+        "modqn.evaluation.video, modqn.apps.bench.train_bench, modqn.host.gym_loop; "
         "jax.config.update('jax_num_cpu_devices', 2); "
         "assert len(jax.devices('cpu')) == 2, jax.devices()"
     )
@@ -111,8 +112,8 @@ def test_evaluate_and_render_a_trained_run(trained, tmp_path, capsys):
 def test_ctrl_c_says_how_to_continue_and_warnings_are_one_line(trained, monkeypatch, capsys):
     import warnings
 
-    import modqn.runner as runner
-    from modqn.checkpoint import RunWarning
+    import modqn.host.runner as runner
+    from modqn.host.checkpoint import RunWarning
 
     def interrupted(*args, **kwargs):
         warnings.warn("checkpoint x is damaged", RunWarning, stacklevel=1)

@@ -18,8 +18,8 @@ from modqn.config import (
     check_count,
     check_priorities,
 )
-from modqn.env.cleaner import CLEANER_SPEC
-from modqn.paper_results import PAPER_PRIORITY_SETS
+from modqn.envs.cleaner.cleaner import CLEANER_SPEC
+from modqn.evaluation.paper_results import PAPER_PRIORITY_SETS
 
 
 @pytest.mark.parametrize(

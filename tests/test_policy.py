@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import modqn  # noqa: F401  (registers cleaner-v0)
-from modqn.checkpoint import Run
+from modqn.agent.networks import make_network
+from modqn.agent.scalarization import q_sigma
 from modqn.config import Config, ConfigError
-from modqn.env.cleaner import CLEANER_SPEC
-from modqn.networks import make_network
+from modqn.envs.cleaner.cleaner import CLEANER_SPEC
+from modqn.host.checkpoint import Run
 from modqn.policy import MODQNPolicy
-from modqn.scalarization import q_sigma
 
 CONFIG = Config.smoke()
 NET = make_network(CONFIG.network, CLEANER_SPEC)

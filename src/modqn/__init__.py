@@ -35,9 +35,9 @@ def _register_envs() -> None:
             continue
         register(
             id=env_id,
-            entry_point=f"modqn.env.gym_env:{single}",
+            entry_point=f"modqn.envs.cleaner.gym_env:{single}",
             # gymnasium.make_vec(env_id, num_envs=N): N copies stepped in one jitted program.
-            vector_entry_point=f"modqn.env.gym_vector:{vector}",
+            vector_entry_point=f"modqn.envs.cleaner.gym_vector:{vector}",
             max_episode_steps=2000,
             disable_env_checker=disable_checker,
         )

@@ -6,10 +6,10 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from modqn.checkpoint import Run, load_run
 from modqn.config import Config
 from modqn.envs import bind, register
 from modqn.envs.registry import Fixed
+from modqn.host.checkpoint import Run, load_run
 from modqn.policy import MODQNPolicy
 
 
@@ -39,7 +39,7 @@ def train(
         bound = bind(env)
         register(bound.spec.id, Fixed(bound.env, bound.params))
         config = config.replace(env=dataclasses.replace(config.env, id=bound.spec.id))
-    from modqn.runner import train_run
+    from modqn.host.runner import train_run
 
     path = train_run(
         config, Path(out), seeds=seeds, seed=seed, resume=resume, force=force, progress=progress

@@ -176,7 +176,7 @@ def _train(argv: list[str]) -> None:
     pre.add_argument("--resume", type=Path, default=None)
     known, _ = pre.parse_known_args(argv)
     if known.resume is not None and known.preset is None:
-        from modqn.checkpoint import read_config, read_run_info
+        from modqn.host.checkpoint import read_config, read_run_info
 
         # Resume with the run's own settings: its config, variant and seeds, unless given.
         info = read_run_info(known.resume)
@@ -192,7 +192,7 @@ def _train(argv: list[str]) -> None:
     config = args.config.replace(
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
     )
-    from modqn.runner import train_run
+    from modqn.host.runner import train_run
 
     if args.resume and args.out and args.out.resolve() != args.resume.resolve():
         raise ConfigError(
@@ -211,7 +211,7 @@ def _train(argv: list[str]) -> None:
             accept_config_changes=args.accept_config_changes,
         )
     except KeyboardInterrupt as stop:
-        from modqn.parallel import steps_done
+        from modqn.host.parallel import steps_done
 
         signum = getattr(stop, "signum", None)
         if not (Path(out) / "run.json").is_file():  # stopped before the folder became a run
@@ -226,7 +226,7 @@ def _train(argv: list[str]) -> None:
 
 def _evaluate(argv: list[str]) -> None:
     args = tyro.cli(EvaluateArgs, args=argv, prog="modqn evaluate")
-    from modqn.results import evaluate_runs
+    from modqn.evaluation.results import evaluate_runs
 
     priorities = parse_priorities(args.priorities)
     result = evaluate_runs(
@@ -246,7 +246,7 @@ def _evaluate(argv: list[str]) -> None:
 
 def _reproduce(argv: list[str]) -> None:
     args = tyro.cli(ReproduceArgs, args=argv, prog="modqn reproduce")
-    from modqn.reproduce import reproduce
+    from modqn.apps.reproduce import reproduce
 
     out = args.out or Path("runs") / f"reproduce-{args.preset}"
     try:
@@ -268,8 +268,8 @@ def _reproduce(argv: list[str]) -> None:
 
 def _render(argv: list[str]) -> None:
     args = tyro.cli(RenderArgs, args=argv, prog="modqn render")
-    from modqn.checkpoint import load_run
-    from modqn.video import render_episode
+    from modqn.evaluation.video import render_episode
+    from modqn.host.checkpoint import load_run
 
     path = render_episode(
         load_run(args.run),
@@ -284,8 +284,8 @@ def _render(argv: list[str]) -> None:
 
 def _play(argv: list[str]) -> None:
     args = tyro.cli(PlayArgs, args=argv, prog="modqn play")
-    from modqn.checkpoint import load_run
-    from modqn.play import play
+    from modqn.apps.play import play
+    from modqn.host.checkpoint import load_run
 
     play(load_run(args.run), priorities=parse_priorities(args.priorities))
 
@@ -293,11 +293,11 @@ def _play(argv: list[str]) -> None:
 def _bench(argv: list[str]) -> None:
     args = tyro.cli(BenchArgs, args=argv, prog="modqn bench")
     if args.what == "env":
-        from modqn.bench.env_bench import run_env_bench
+        from modqn.apps.bench.env_bench import run_env_bench
 
         run_env_bench(json=args.json)
     else:
-        from modqn.bench.train_bench import run_train_bench
+        from modqn.apps.bench.train_bench import run_train_bench
 
         result = run_train_bench(padding=args.padding, border=args.border, json=args.json)
         if not args.json:
@@ -372,13 +372,13 @@ def main(argv: list[str] | None = None) -> int:
     if command not in HANDLERS:
         print(f"modqn: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    from modqn.parallel import WorkerError, use_one_core_xla_flags
+    from modqn.host.parallel import WorkerError, use_one_core_xla_flags
 
     use_one_core_xla_flags()  # before anything starts JAX's backend
-    from modqn.checkpoint import RunError, RunWarning
+    from modqn.apps.play import PlayError
     from modqn.envs import EnvSpecError
-    from modqn.play import PlayError
-    from modqn.runner import stopping_on_signals
+    from modqn.host.checkpoint import RunError, RunWarning
+    from modqn.host.runner import stopping_on_signals
 
     warnings.showwarning, default_show = _one_line_warnings(RunWarning)
     try:
@@ -388,14 +388,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
     except OSError as error:  # the file system's (no space left, permission): path and cause
-        from modqn.checkpoint import describe_error
+        from modqn.host.checkpoint import describe_error
 
         print(f"modqn {command}: error: {describe_error(error)}", file=sys.stderr)
         return 2
     except (Interrupted, KeyboardInterrupt) as interrupted:
         import signal
 
-        from modqn.runner import sigint_ignored
+        from modqn.host.runner import sigint_ignored
 
         said = f"; {interrupted}" if isinstance(interrupted, Interrupted) else ""
         signum = getattr(interrupted, "signum", None) or signal.SIGINT

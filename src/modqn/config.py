@@ -142,9 +142,7 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         _require_int32(self, "env")
-        _require(
-            isinstance(self.id, str) and bool(self.id), "env.id", f"got {self.id!r}"
-        )
+        _require(isinstance(self.id, str) and bool(self.id), "env.id", f"got {self.id!r}")
         _require(
             self.max_steps is None or self.max_steps > 0,
             "env.max_steps",

@@ -15,10 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from modqn.agent.networks import make_network
 from modqn.config import ConfigError, NetworkConfig, check_priorities
 from modqn.envs import EnvSpec
-from modqn.evaluation import greedy_actions
-from modqn.networks import make_network
+from modqn.evaluation.rollouts import greedy_actions
 
 
 @functools.partial(jax.jit, static_argnames=("net",))
@@ -48,7 +48,7 @@ def _single_model(params: Any, net, seed_index: int) -> Any:
 class MODQNPolicy:
     """Greedy MODQN(-DV) agent conditioned on a priority (weight) vector.
 
-    `run_or_params`: a loaded run (`modqn.checkpoint.load_run`), whose network config,
+    `run_or_params`: a loaded run (`modqn.host.checkpoint.load_run`), whose network config,
     environment spec, discount and variant are used, or canonical params (with or without the
     leading seed axis) plus `network_config` and `spec`. `use_decision_values` None: the run's
     variant (True for bare params). Ties are broken by mu, drawn from an internal key seeded
@@ -96,17 +96,22 @@ class MODQNPolicy:
         spec = self.spec
         obs = np.asarray(obs)
         shape = tuple(spec.observation_shape)
-        if obs.ndim == len(shape) + 1 and obs.shape[1:] != shape and obs.size == obs.shape[0] * (
-            np.prod(shape)
-        ) and len(shape) == 1:
+        if (
+            obs.ndim == len(shape) + 1
+            and obs.shape[1:] != shape
+            and obs.size == obs.shape[0] * (np.prod(shape))
+            and len(shape) == 1
+        ):
             obs = obs.reshape(obs.shape[0], *shape)  # a vector env's (B, ...) observations
         if obs.ndim != len(shape) + 1 or obs.shape[1:] != shape:
             raise ValueError(
                 f"obs: {spec.id} observations are {list(shape)}: expected [B, "
                 f"{', '.join(map(str, shape))}], got {list(obs.shape)}"
             )
-        if spec.observation_dtype == "uint8" and obs.dtype != np.uint8 and not (
-            np.issubdtype(obs.dtype, np.integer) and ((obs >= 0) & (obs <= 255)).all()
+        if (
+            spec.observation_dtype == "uint8"
+            and obs.dtype != np.uint8
+            and not (np.issubdtype(obs.dtype, np.integer) and ((obs >= 0) & (obs <= 255)).all())
         ):  # a float image in [0, 1] would be cast to an almost black one
             raise ValueError(
                 f"obs: expected {spec.id}'s uint8 images (0 to 255), got {obs.dtype} values"

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from modqn.config import EnvConfig
-from modqn.env.cleaner import CLEANER_SPEC
 from modqn.envs import (
     EnvSpec,
     EnvSpecError,
@@ -18,6 +17,7 @@ from modqn.envs import (
     make,
     spec_from_gym,
 )
+from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.envs.toy import Corridor, Grid
 
 

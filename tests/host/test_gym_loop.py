@@ -5,11 +5,11 @@ import csv
 import numpy as np
 import pytest
 
-from modqn.checkpoint import load_run
 from modqn.cli import main
 from modqn.config import Config, EnvConfig
+from modqn.evaluation.results import evaluate_runs
+from modqn.host.checkpoint import load_run
 from modqn.host.gym_loop import HostEnvs, gym_spec
-from modqn.results import evaluate_runs
 
 TRAIN = ["train", "--preset", "smoke", "--no-progress", "--train.chunk-steps", "100"]
 

@@ -1,6 +1,6 @@
 """The environment layer: the protocol every learner part reads, and the registered JAX envs.
 
-Cleaner lives in `modqn.env` (its own package, split by concern); the toy environments in
+Cleaner lives in `modqn.envs.cleaner` (its own package, split by concern); the toy environments in
 `modqn.envs.toy`. `make(env_config)` builds a registered one.
 """
 
@@ -15,7 +15,7 @@ from modqn.envs.registry import BoundEnv, bind, is_jax_env, make, register, regi
 
 
 def _make_cleaner(env_config):
-    from modqn.env import Cleaner, EnvParams
+    from modqn.envs.cleaner import Cleaner, EnvParams
 
     params = EnvParams()
     if env_config is not None:

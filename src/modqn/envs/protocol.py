@@ -103,8 +103,7 @@ class EnvSpec:
 
     def to_dict(self) -> dict:
         return {
-            k: (list(v) if isinstance(v, tuple) else v)
-            for k, v in dataclasses.asdict(self).items()
+            k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()
         }
 
     @staticmethod

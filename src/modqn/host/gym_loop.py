@@ -1,7 +1,7 @@
 """The host loop: MODQN(-DV) on Gymnasium / MO-Gymnasium environments, in CleanRL's shape.
 
 The environments are NumPy code, so they step in Python; acting, storing and learning are the
-jitted loop's own pieces (`modqn.loop.make_train` without an env: the same replay memory,
+jitted loop's own pieces (`modqn.agent.loop.make_train` without an env: the same replay memory,
 update, target schedule and exploration), jitted over the seeds. `host_trainer` gives the
 runner the same `init(keys)` and `run_chunk(states, t0)` as the jitted loop, so run folders,
 checkpoints, resume, metrics and progress are the same code.
@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from modqn.agent.loop import StepMetrics, make_train
 from modqn.config import Config
 from modqn.envs import BoundEnv, EnvSpec, EnvSpecError, spec_from_gym
-from modqn.loop import StepMetrics, make_train
 
 
 def make_gym_env(env_id: str, max_steps: int | None = None) -> Any:
@@ -58,9 +58,7 @@ class HostEnvs:
         return np.asarray(obs, self.spec.observation_dtype).reshape(self.spec.observation_shape)
 
     def reset(self, seed: int) -> np.ndarray:
-        return np.stack(
-            [self._obs(env.reset(seed=seed + i)[0]) for i, env in enumerate(self.envs)]
-        )
+        return np.stack([self._obs(env.reset(seed=seed + i)[0]) for i, env in enumerate(self.envs)])
 
     def step(self, actions: np.ndarray):
         """(last observations, rewards [N, O], terminated, truncated, observations to act on)."""
@@ -126,8 +124,10 @@ class HostTrainer:
                 for _ in self._seeds
             ]
         obs = np.stack(
-            [envs.reset(seed=(s * 1_000_003 + t0) % 2**31) for envs, s in zip(
-                self.envs, self._seeds, strict=True)]
+            [
+                envs.reset(seed=(s * 1_000_003 + t0) % 2**31)
+                for envs, s in zip(self.envs, self._seeds, strict=True)
+            ]
         )
         zeros = jax.tree.map(jnp.zeros_like, (states.episode_return, states.episode_length))
         return states.replace(

@@ -1,0 +1,1 @@
+"""The algorithm: scalarisation, losses, networks, replay, the update and the jitted loop."""

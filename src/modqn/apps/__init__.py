@@ -1,0 +1,1 @@
+"""Applications on top of the library: the paper's reproduction, the live window, benchmarks."""

@@ -1,0 +1,2 @@
+"""Evaluation: greedy rollouts under priorities, MORL metrics, reports, the paper's numbers and
+plots."""
