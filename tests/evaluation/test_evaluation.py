@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from modqn.agent.networks import make_network
+from modqn.agent.networks import make_network, swap_modules
 from modqn.config import Config, ConfigError
 from modqn.envs.cleaner import Cleaner
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
@@ -14,7 +14,6 @@ from modqn.evaluation.rollouts import (
     _evaluate_jit,
     episode_keys,
     evaluate,
-    swap_modules,
     trace_episode,
 )
 

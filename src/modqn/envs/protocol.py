@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -210,10 +209,3 @@ def spec_from_gym(env: Any, env_id: str, max_episode_steps: int | None = None) -
         reward_high=tuple(np.broadcast_to(reward_space.high, (count,)).tolist()),
         max_episode_steps=int(max_episode_steps or 10_000),
     )
-
-
-def check_priorities_for(spec: EnvSpec, priorities: Sequence[float], field_name: str):
-    """One priority vector for this environment (modqn.config.check_priorities, by its names)."""
-    from modqn.config import check_priorities
-
-    return check_priorities(priorities, field_name, spec.objectives)

@@ -211,7 +211,7 @@ def with_swapped_modules(run, swaps: dict[str, Path | str], which: str = "best")
     into an agent that acts on them (MODQN-DV): that is allowed, and said."""
     import dataclasses
 
-    from modqn.evaluation.rollouts import swap_modules
+    from modqn.agent.networks import swap_modules
     from modqn.host.checkpoint import load_modules
 
     replacements = load_modules(

@@ -451,33 +451,3 @@ def trace_episode(
         np.asarray(rewards)[:steps],
         p,
     )
-
-
-def swap_modules(params: Params, replacements: dict[int, Params]) -> Params:
-    """Replace objective modules: {objective index: that module's params tree from another run}.
-
-    Only the separate trunk has independent modules; each replacement must have the same
-    structure and shapes as the module it replaces (e.g. `other_params[i]`).
-    """
-    if not isinstance(params, tuple):
-        raise ConfigError(
-            "swap_modules: these params use a shared trunk, whose modules are not independent; "
-            "swapping needs network.trunk='separate'"
-        )
-    modules = list(params)
-    for index, module in replacements.items():
-        if not 0 <= int(index) < len(modules):
-            raise ConfigError(f"swap_modules: objective index {index} not in 0..{len(modules) - 1}")
-        old, new = modules[index], module
-        if jax.tree.structure(old) != jax.tree.structure(new):
-            raise ConfigError(
-                f"swap_modules: module {index} has a different structure than the one it replaces"
-            )
-        for a, b in zip(jax.tree.leaves(old), jax.tree.leaves(new), strict=True):
-            if np.shape(a) != np.shape(b):
-                raise ConfigError(
-                    f"swap_modules: module {index} shapes differ ({np.shape(b)} vs {np.shape(a)});"
-                    " both runs need the same network config and seed count"
-                )
-        modules[index] = new
-    return tuple(modules)

@@ -319,7 +319,7 @@ def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -
     their runs' best checkpoints, checked against this run's shapes. `replacing`: the folder
     that `--force` will delete, which cannot be a source. A MODQN module frozen in a MODQN-DV
     agent keeps its untrained decision value: that is allowed, and said."""
-    from modqn.evaluation.rollouts import swap_modules
+    from modqn.agent.networks import swap_modules
 
     spec = env_spec(config)
     sources = parse_module_sources(config.train.init_modules, "train.init_modules", spec.objectives)
@@ -348,7 +348,7 @@ def with_modules(state, modules: dict):
     """A fresh training state whose online and target networks of the given objectives are
     `modules` ({objective index: params [S, ...]}); the optimiser state does not depend on
     the parameters' values (Adam's moments start at zero)."""
-    from modqn.evaluation.rollouts import swap_modules
+    from modqn.agent.networks import swap_modules
 
     params = swap_modules(state.learner.params, modules)
     learner = state.learner.replace(params=params, target_params=jax.tree.map(jnp.copy, params))
