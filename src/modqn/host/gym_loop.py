@@ -95,25 +95,34 @@ class HostTrainer:
         self.iterations = tc.chunk_steps // tc.num_envs
         self.envs: list[HostEnvs] | None = None
         self._init = jax.jit(jax.vmap(self.trainer.init, in_axes=(0, None, None)))
-        self._act = jax.jit(jax.vmap(self._act_one, in_axes=(0, None)))
-        self._after = jax.jit(jax.vmap(self._after_one, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, None)))
+        # One program per step: store, learn, and act on the next observations. The state is
+        # donated, so that the replay memory is written in place rather than copied each step.
+        self._first_act = jax.jit(jax.vmap(self._first_act_one, in_axes=(0, None)))
+        self._step = jax.jit(
+            jax.vmap(self._step_one, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, None)), donate_argnums=0
+        )
 
     def init(self, keys: jax.Array, use_decision_values, priorities):
-        self._seeds = [int(k) for k in np.asarray(jax.random.key_data(keys))[:, -1]]
+        data = keys if keys.dtype == jnp.uint32 else jax.random.key_data(keys)
+        self._seeds = [int(k) for k in np.asarray(data).reshape(len(keys), -1)[:, -1]]
         return self._init(keys, use_decision_values, priorities)
 
-    def _act_one(self, state, t):
-        key, act_key = jax.random.split(state.key)
-        actions, d = self.trainer.act(state.replace(key=key), act_key, t)
-        return state.replace(key=key), actions, d
+    def _first_act_one(self, state, t):
+        """The actions on a chunk's first observations (from a key of their own)."""
+        return self.trainer.act(state, jax.random.fold_in(state.key, t), t)
 
-    def _after_one(self, state, actions, d, last_obs, reward, terminated, truncated, obs, t):
+    def _step_one(self, state, actions, d, last_obs, reward, terminated, truncated, obs, t):
+        """The algorithm box after the environments stepped from global step t: store, learn,
+        update the target; then the actions for step t + num_envs."""
         state, metrics, _ = self.trainer.record(
             state, actions, d, reward, terminated, truncated, last_obs
         )
-        key, learn_key = jax.random.split(state.key)
-        state = state.replace(key=key, obs=obs)
-        return self.trainer.learn_and_update_target(state, learn_key, t), metrics
+        key, learn_key, act_key = jax.random.split(state.key, 3)
+        state = self.trainer.learn_and_update_target(
+            state.replace(key=key, obs=obs), learn_key, t
+        )
+        next_actions, next_d = self.trainer.act(state, act_key, t + self.num_envs)
+        return state, metrics, next_actions, next_d
 
     def _start_episodes(self, states, t0: int):
         """Fresh environments and episodes (a new run, or a resumed one: episodes in flight
@@ -142,14 +151,14 @@ class HostTrainer:
         if self.envs is None or t0 != getattr(self, "_next_t0", None):
             states = self._start_episodes(states, t0)
         chunk = []
+        actions, d = self._first_act(states, jnp.int32(t0))
         for i in range(self.iterations):
             t = jnp.int32(t0 + i * self.num_envs)
-            states, actions, d = self._act(states, t)
             steps = [envs.step(a) for envs, a in zip(self.envs, np.asarray(actions), strict=True)]
             last, reward, terminated, truncated, following = (
-                jnp.asarray(np.stack(column)) for column in zip(*steps, strict=True)
+                np.stack(column) for column in zip(*steps, strict=True)
             )
-            states, metrics = self._after(
+            states, metrics, actions, d = self._step(
                 states, actions, d, last, reward, terminated, truncated, following, t
             )
             chunk.append(metrics)
