@@ -57,6 +57,36 @@ def pytest_xdist_auto_num_workers(config) -> int:
     return max(1, min(MAX_WORKERS, cores or 1))
 
 
+COSTLIEST_FIRST = (
+    "tests/test_runner.py",
+    "tests/test_networks.py",
+    "tests/env/test_cleaner.py",
+    "tests/test_train.py",
+    "tests/test_learner.py",
+    "tests/test_parallel.py",
+    "tests/bench/test_env_bench.py",
+    "tests/test_cli.py",
+    "tests/test_reproduce.py",
+    "tests/env/test_gym_env.py",
+    "tests/env/test_gym_vector.py",
+    "tests/test_evaluation.py",
+)
+"""Files by their time in `pytest --durations=0`, costliest first: the test processes start
+on them (pyproject.toml: `--no-loadscope-reorder`, else pytest-xdist hands out the files with
+the most tests first), so that the session does not end with one process on a long file while
+the other waits. The first two compile different programs; the files after them that train the
+smoke preset load its program from the cache. Other files follow, in collection order."""
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: index for index, name in enumerate(COSTLIEST_FIRST)}
+
+    def cost_rank(item) -> int:
+        return rank.get(item.path.relative_to(config.rootpath).as_posix(), len(rank))
+
+    items.sort(key=cost_rank)  # stable: each file's tests keep their order
+
+
 CACHE = "MODQN_TEST_XLA_CACHE"
 """The cache folder's environment variable: set by the session's first process (pytest's own,
 or its only one), inherited by the test processes pytest-xdist starts. Set it beforehand to
