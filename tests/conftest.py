@@ -12,7 +12,7 @@ one's executable instead of compiling again.
 
 XLA_FLAGS is part of the cache's key. It sets the one flag that `modqn.host.parallel` changes for a
 worker on one core to that flag's default: a worker keeps a flag its caller set, so the workers
-of tests/test_parallel.py compile this process's programs and load them from the cache. That
+of tests/host/test_parallel.py compile this process's programs and load them from the cache. That
 file checks the one-core flags, and that they give the same numbers, on its own.
 
 The suite compiles with LLVM's optimisation level 0 (`FAST_COMPILE`): XLA's own passes (fusion,
@@ -58,18 +58,18 @@ def pytest_xdist_auto_num_workers(config) -> int:
 
 
 COSTLIEST_FIRST = (
-    "tests/test_runner.py",
-    "tests/test_networks.py",
-    "tests/env/test_cleaner.py",
-    "tests/test_train.py",
-    "tests/test_learner.py",
-    "tests/test_parallel.py",
-    "tests/bench/test_env_bench.py",
+    "tests/host/test_runner.py",
+    "tests/agent/test_networks.py",
+    "tests/envs/cleaner/test_cleaner.py",
+    "tests/agent/test_loop.py",
+    "tests/agent/test_learner.py",
+    "tests/host/test_parallel.py",
+    "tests/apps/bench/test_env_bench.py",
     "tests/test_cli.py",
-    "tests/test_reproduce.py",
-    "tests/env/test_gym_env.py",
-    "tests/env/test_gym_vector.py",
-    "tests/test_evaluation.py",
+    "tests/apps/test_reproduce.py",
+    "tests/envs/cleaner/test_gym_env.py",
+    "tests/envs/cleaner/test_gym_vector.py",
+    "tests/evaluation/test_evaluation.py",
 )
 """Files by their time in `pytest --durations=0`, costliest first: the test processes start
 on them (pyproject.toml: `--no-loadscope-reorder`, else pytest-xdist hands out the files with

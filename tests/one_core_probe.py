@@ -1,4 +1,4 @@
-"""Started in a pinned process by tests/test_parallel.py (not a test file): one learner update
+"""Started in a pinned process by tests/host/test_parallel.py (not a test file): one learner update
 of the smoke preset, 2 seeds vmapped as the runner trains them, summarised as a digest, so that
 a process on one core with the one-core XLA flags can be compared with the calling process."""
 

@@ -85,7 +85,7 @@ def test_reproduce_refuses_a_finished_folder_of_other_settings(reproduced):
 
 def test_evaluate_runs(reproduced, capsys):
     runs = [reproduced / "dv", reproduced / "nodv"]
-    # (1, 0, 0): the program of tests/test_evaluation.py's single set with zero weights.
+    # (1, 0, 0): the program of tests/evaluation/test_evaluation.py's single set with zero weights.
     out = evaluate_runs(runs, priorities=(1.0, 0.0, 0.0), episodes=2, json=True)
     assert set(out["variants"]) == {"dv", "nodv"} and out["episodes"] == 2
     row = out["variants"]["dv"][0]

@@ -1,6 +1,6 @@
 """The host side of evaluation on hand-made returns: priority sets, summaries, the random count.
 
-Evaluating real run folders through these functions is tested in tests/test_reproduce.py and
+Evaluating real run folders through these functions is tested in tests/apps/test_reproduce.py and
 tests/test_cli.py.
 """
 

@@ -35,7 +35,7 @@ def test_short_gif_has_expected_frames_and_size(tmp_path):
         size=100,
     )
     # The frames of the traced episode (the map with its bars beside the agent's view, whose
-    # composition tests/env/test_viewer.py checks), written without loss.
+    # composition tests/envs/cleaner/test_viewer.py checks), written without loss.
     expected = trace_frames(run_trace(run, (1, 1, 1), 1, 1, steps), size=100)
     with Image.open(out) as gif:
         assert gif.n_frames == steps

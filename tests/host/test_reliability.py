@@ -19,7 +19,7 @@ from modqn.config import Config
 from modqn.host.checkpoint import load_run
 from modqn.host.runner import read_metrics, train_run
 
-# The smoke preset with 2 seeds, as tests/test_runner.py: one compiled program per session.
+# The smoke preset with 2 seeds, as tests/host/test_runner.py: one compiled program per session.
 CONFIG = Config.smoke()
 
 
