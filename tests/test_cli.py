@@ -183,10 +183,9 @@ def test_module_flags_reach_the_config_and_a_missing_source_is_named(tmp_path, c
     err = capsys.readouterr().err
     assert "train.init_modules ca:" in err and str(nowhere) in err
     assert not out.exists()
-    with pytest.raises(SystemExit) as exit_info:  # refused while parsing, as any bad field
-        main([*argv, "--train.frozen", "ca", "xx"])
-    assert exit_info.value.code != 0
-    assert "train.frozen: unknown objective 'xx'" in capsys.readouterr().err
+    assert main([*argv, "--train.frozen", "ca", "xx"]) == 2  # the env's objectives, before work
+    assert "train.frozen: unknown objective 'xx', use ca, fc, rg" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_the_command_ends_at_once_after_ctrl_c(monkeypatch):

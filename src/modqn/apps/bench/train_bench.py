@@ -25,6 +25,7 @@ from modqn.agent.networks import count_flops, count_update_flops, make_network
 from modqn.agent.replay import Transition
 from modqn.agent.scalarization import select_action
 from modqn.config import Config, NetworkConfig
+from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.envs.cleaner.constants import NUM_OBJECTIVES, OBS_SIZE
 
 BATCH_SIZE = 32
@@ -67,7 +68,7 @@ def matmul_rate(ms, size: int = 1024):
 
 def update_call(config: Config) -> Callable[[], object]:
     """One jitted gradient update of `config`'s networks on a fixed batch, as a call."""
-    network = make_network(config.network)
+    network = make_network(config.network, CLEANER_SPEC)
     state = init_learner(config, network, jax.random.key(0))
     update = jax.jit(make_update(config, network))
     batch = _batch(jax.random.key(1))
@@ -83,7 +84,7 @@ def update_in_loop_call(config: Config, updates: int = 4) -> Callable[[], object
     batch each time, so that nothing can be hoisted out of the loop; no `lax.cond`), as a
     call: XLA's CPU backend compiles loop bodies apart, and autodiff's convolution gradients
     ran several times slower there than in `update_call`."""
-    network = make_network(config.network)
+    network = make_network(config.network, CLEANER_SPEC)
     state = init_learner(config, network, jax.random.key(0))
     update = make_update(config, network)
 
@@ -96,7 +97,7 @@ def update_in_loop_call(config: Config, updates: int = 4) -> Callable[[], object
 
 
 def _acting_ms(config: Config, repeats: int) -> float:
-    network = make_network(config.network)
+    network = make_network(config.network, CLEANER_SPEC)
     params = network.init(jax.random.key(0))
     priorities = jnp.ones(NUM_OBJECTIVES)
 
@@ -114,7 +115,7 @@ def _acting_ms(config: Config, repeats: int) -> float:
 
 def seeds_update_call(config: Config, num_seeds: int) -> Callable[[], object]:
     """One update of `num_seeds` independent learners vmapped in one program, as a call."""
-    network = make_network(config.network)
+    network = make_network(config.network, CLEANER_SPEC)
     keys = jax.random.split(jax.random.key(0), num_seeds)
     states = jax.vmap(lambda k: init_learner(config, network, k))(keys)
     batches = jax.vmap(_batch)(jax.random.split(jax.random.key(1), num_seeds))
@@ -337,7 +338,7 @@ def run_train_bench(
     rates together, each process timing its own core's matmul interleaved with its updates).
     """
     base = Config(network=NetworkConfig(padding=padding, border=border))
-    default = make_network(base.network)
+    default = make_network(base.network, CLEANER_SPEC)
     flops = count_flops(base.network)
     gflop_per_update = count_update_flops(base.network, BATCH_SIZE, NUM_OBJECTIVES) / 1e9
 
