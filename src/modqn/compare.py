@@ -603,7 +603,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--algorithms", nargs="+", choices=ALGORITHMS)
     parser.add_argument("--out", type=Path, default=Path("runs/compare"))
     parser.add_argument("--figure", type=Path, help="figure path (default: OUT/compare.png)")
+    parser.add_argument(
+        "--report", type=Path, help="only write the table and figure of this results.json"
+    )
     args = parser.parse_args(argv)
+    if args.report:
+        results = json.loads(args.report.read_text())
+        (args.report.parent / "table.md").write_text(markdown_table(results))
+        plot(results, args.figure or args.report.parent / "compare.png")
+        print(markdown_table(results))
+        return 0
     try:
         require_extra()
     except ImportError as error:
