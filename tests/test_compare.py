@@ -4,6 +4,7 @@ import json
 import sys
 
 import gymnasium
+import mo_gymnasium  # noqa: F401  (registers minecart-v0, deep-sea-treasure-v0)
 import numpy as np
 import pytest
 
