@@ -548,7 +548,9 @@ def plot(results: dict, path: Path, smooth: int = 20) -> None:
                 rows = np.asarray(run["curve"], np.float64)
                 if len(rows) == 0:
                     continue
-                kernel = np.ones(min(smooth, len(rows))) / min(smooth, len(rows))
+                # A few long episodes (minecart's 1,000 steps) keep their own points.
+                width = max(1, min(smooth, len(rows) // 5))
+                kernel = np.ones(width) / width
                 smoothed = np.stack(
                     [np.convolve(rows[:, 1 + o], kernel, mode="valid") for o in range(num_obj)], 1
                 )
