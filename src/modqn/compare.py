@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import random
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -336,6 +337,9 @@ def train_baseline(name: str, setup: EnvSetup, preset: Preset, steps: int, seed:
     from morl_baselines.multi_policy.envelope.envelope import Envelope
     from morl_baselines.multi_policy.gpi_pd.gpi_pd import GPILS
 
+    # Their buffers sample with NumPy's global generator, GPI-LS picks weights with random's.
+    random.seed(seed)
+    np.random.seed(seed)
     torch.manual_seed(seed)
     # One thread: two on this 2-core machine shared with other work ran Envelope 5x slower.
     torch.set_num_threads(preset.torch_threads)
