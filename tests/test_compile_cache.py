@@ -6,13 +6,22 @@ import subprocess
 import sys
 from pathlib import Path
 
-from modqn.compile_cache import ENV, MAX_BYTES, MIN_COMPILE_S, default_dir, settings
+from modqn.compile_cache import (
+    ENV,
+    MAX_BYTES,
+    MIN_COMPILE_S,
+    default_dir,
+    machine_key,
+    settings,
+)
 
 
 def test_the_users_cache_folder_unless_moved_off_or_set_by_the_user():
     home = os.path.expanduser("~")
-    assert default_dir({}) == Path(home) / ".cache" / "modqn" / "jax"
-    assert default_dir({"XDG_CACHE_HOME": "/x"}) == Path("/x/modqn/jax")
+    key = machine_key()
+    assert default_dir({}) == Path(home) / ".cache" / "modqn" / "jax" / key
+    assert default_dir({"XDG_CACHE_HOME": "/x"}) == Path("/x/modqn/jax") / key
+    assert len(key) == 12 and key == machine_key()  # one folder per processor kind
     assert settings({"XDG_CACHE_HOME": "/x"}, None, lock=True) == {
         "jax_compilation_cache_dir": "/x/modqn/jax",
         "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_S,

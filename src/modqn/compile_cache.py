@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
+import platform
 from collections.abc import Mapping
 from pathlib import Path
 
 ENV = "MODQN_CACHE_DIR"
-"""Where the cache lives (default `$XDG_CACHE_HOME/modqn/jax`, or `~/.cache/modqn/jax`);
+"""Where the cache lives (default `$XDG_CACHE_HOME/modqn/jax/<machine_key>`, or under
+`~/.cache`);
 `off` leaves JAX's compilation cache as it is (off unless the user set one)."""
 
 MIN_COMPILE_S = 0.1
@@ -26,10 +29,24 @@ _JAX_OWN = (
 )
 
 
+def machine_key() -> str:
+    """A short digest of this processor (architecture, model, instruction-set flags): programs
+    compiled for one processor can fail with an illegal instruction on another, so a home
+    folder shared by different machines keeps one cache per processor kind."""
+    text = platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [line for line in f if line.startswith(("model name", "flags", "Features"))]
+        text += "".join(sorted(set(lines)))
+    except OSError:
+        text += platform.processor()
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
 def default_dir(environ: Mapping[str, str] = os.environ) -> Path:
-    """`$XDG_CACHE_HOME/modqn/jax`, or `~/.cache/modqn/jax`."""
+    """`$XDG_CACHE_HOME/modqn/jax/<machine_key>`, or `~/.cache/modqn/jax/<machine_key>`."""
     base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "modqn" / "jax"
+    return Path(base) / "modqn" / "jax" / machine_key()
 
 
 def settings(environ: Mapping[str, str], jax_dir: str | None, lock: bool) -> dict[str, object]:
