@@ -23,7 +23,7 @@ def test_the_users_cache_folder_unless_moved_off_or_set_by_the_user():
     assert default_dir({"XDG_CACHE_HOME": "/x"}) == Path("/x/modqn/jax") / key
     assert len(key) == 12 and key == machine_key()  # one folder per processor kind
     assert settings({"XDG_CACHE_HOME": "/x"}, None, lock=True) == {
-        "jax_compilation_cache_dir": "/x/modqn/jax",
+        "jax_compilation_cache_dir": f"/x/modqn/jax/{key}",
         "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_S,
         "jax_compilation_cache_max_size": MAX_BYTES,
     }
