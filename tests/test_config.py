@@ -121,24 +121,6 @@ def test_config_round_trips_through_dict():
     assert Config.from_dict(config.to_dict()) == config
 
 
-def test_a_config_written_before_grad_clip_reads_as_global_clipping():
-    data = Config.paper().to_dict()
-    assert data["train"].pop("grad_clip") == "per_tensor"
-    assert Config.from_dict(data).train.grad_clip == "global"
-
-
-def test_a_config_written_before_decision_value_losses_keeps_modqns_learning_them():
-    data = Config.quick().to_dict()
-    assert data["train"].pop("decision_value_losses") == "variant"
-    assert Config.from_dict(data).train.decision_value_losses == "always"
-
-
-def test_a_config_written_before_seed_layout_keeps_its_seeds_vmapped():
-    data = Config.quick().to_dict()
-    assert data["train"].pop("seed_layout") == "auto"
-    assert Config.from_dict(data).train.seed_layout == "vmap"
-
-
 @pytest.mark.parametrize(
     ("overrides", "field", "message"),
     [
@@ -178,22 +160,32 @@ def test_modules_are_frozen_or_loaded_only_with_separate_trunks():
         assert Config(train=train).train == train
 
 
-def test_module_fields_round_trip_and_default_in_older_configs():
-    assert TrainConfig(frozen=("rg", "ca")).frozen == ("rg", "ca")
+def test_module_fields_round_trip():
     train = dataclasses.replace(TrainConfig(), frozen=("ca", "fc"), init_modules=("ca=runs/a",))
-    config = Config(train=train)
+    config = Config(train=train, network=NetworkConfig(mlp=(32, 16)))
     assert Config.from_dict(json.loads(config.to_json())) == config
-    old = json.loads(Config().to_json())
-    del old["train"]["frozen"], old["train"]["init_modules"]
-    assert (
-        Config.from_dict(old).train.frozen == () and Config.from_dict(old).train.init_modules == ()
+
+
+def test_a_format_1_config_is_migrated_to_what_its_run_trained_with():
+    old = Config.quick().to_dict()
+    assert old.pop("version") == 2
+    for name in ("grad_clip", "decision_value_losses", "seed_layout", "frozen", "init_modules"):
+        del old["train"][name]
+    old["eval"]["seed"] = -1  # a negative int32 was taken: JAX made its key from 2**32 - 1
+    loaded = Config.from_dict(json.loads(json.dumps(old)))
+    train = loaded.train
+    assert (train.grad_clip, train.decision_value_losses, train.seed_layout) == (
+        "global",
+        "always",
+        "vmap",
     )
-
-
-def test_a_config_written_before_border_reads_as_no_border():
-    data = Config.quick().to_dict()
-    assert data["network"].pop("border") == 1
-    assert Config.from_dict(data).network.border == 0
+    assert train.frozen == () and train.init_modules == ()
+    np.testing.assert_array_equal(
+        jax.random.key_data(jax.random.key(-1)),
+        jax.random.key_data(jax.random.key(loaded.eval.seed)),
+    )
+    with pytest.raises(ConfigError, match="format version 7 is not one modqn reads"):
+        Config.from_dict({**Config().to_dict(), "version": 7})
 
 
 def test_an_infinite_gradient_clip_is_taken_as_no_clip():
@@ -201,16 +193,3 @@ def test_an_infinite_gradient_clip_is_taken_as_no_clip():
     train = TrainConfig(max_grad_norm=float("inf"))
     data = Config(train=train).to_dict()
     assert Config.from_dict(json.loads(json.dumps(data))).train.max_grad_norm == float("inf")
-
-
-def test_a_config_with_a_negative_eval_seed_loads_with_the_same_key():
-    # Configs written before eval.seed was checked could hold a negative int32 seed; JAX made
-    # the key of -s from 2**32 - s, which the loaded config now holds.
-    data = Config().to_dict()
-    data["eval"]["seed"] = -1
-    loaded = Config.from_dict(data)
-    assert loaded.eval.seed == 2**32 - 1
-    np.testing.assert_array_equal(
-        jax.random.key_data(jax.random.key(-1)),
-        jax.random.key_data(jax.random.key(loaded.eval.seed)),
-    )

@@ -485,34 +485,53 @@ class Config:
         return dataclasses.replace(self, **sections)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return {"version": CONFIG_VERSION, **dataclasses.asdict(self)}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)
 
     @staticmethod
     def from_dict(data: dict) -> Config:
+        """The config of a `to_dict` dict (a run's config.json), of any format `migrate` reads."""
         try:
+            data = migrate(data)
             train = dict(data["train"])
-            # Configs written before train.grad_clip existed clipped by the global norm.
-            train.setdefault("grad_clip", "global")
-            # ... and before train.decision_value_losses existed, MODQN's decision values learned.
-            train.setdefault("decision_value_losses", "always")
-            # ... and before train.seed_layout existed, the seeds were vmapped.
-            train.setdefault("seed_layout", "vmap")
-            train["priorities"] = tuple(train["priorities"])
-            for name in ("init_modules", "frozen"):  # lists in JSON; absent in older configs
+            for name in ("priorities", "init_modules", "frozen"):  # lists in JSON
                 train[name] = tuple(train.get(name, ()))
-            evaluation = dict(data["eval"])
-            # Before eval.seed was checked, a negative int32 was taken; -s gives 2**32 - s's key.
-            if isinstance(evaluation.get("seed"), int) and -(2**31) <= evaluation["seed"] < 0:
-                evaluation["seed"] %= SEED_LIMIT
+            network = dict(data["network"])
+            if "mlp" in network:
+                network["mlp"] = tuple(network["mlp"])
             return Config(
                 env=EnvConfig(**data["env"]),
-                network=NetworkConfig(**data["network"]),
+                network=NetworkConfig(**network),
                 train=TrainConfig(**train),
-                eval=EvalConfig(**evaluation),
+                eval=EvalConfig(**data["eval"]),
                 preset=data.get("preset", "custom"),
             )
-        except (KeyError, TypeError) as error:
+        except (KeyError, TypeError, AttributeError) as error:
             raise ConfigError(f"config: malformed config data ({error})") from error
+
+
+CONFIG_VERSION = 2
+"""The format of `Config.to_dict` (a run's config.json); `migrate` reads the older one."""
+
+
+def migrate(data: dict) -> dict:
+    """A config dict of an older format in the current one. Format 1 (no "version") predates
+    four fields, whose behaviour then is kept: gradients clipped by their global norm,
+    MODQN's decision values learned, seeds vmapped; and its eval seed could be a negative
+    int32, whose key is that of the uint32 2**32 + seed."""
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    version = data.pop("version", 1)
+    if version == CONFIG_VERSION:
+        return data
+    if version != 1:
+        raise ConfigError(f"config: format version {version!r} is not one modqn reads (1, 2)")
+    train = data.get("train", {})
+    train.setdefault("grad_clip", "global")
+    train.setdefault("decision_value_losses", "always")
+    train.setdefault("seed_layout", "vmap")
+    seed = data.get("eval", {}).get("seed")
+    if isinstance(seed, int) and -(2**31) <= seed < 0:
+        data["eval"]["seed"] = seed % SEED_LIMIT
+    return data
