@@ -25,10 +25,10 @@ CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3,
 # Chosen by measurement (`modqn bench train`, docs/performance.md); others use "flax".
 # Keyed by (backend, padding, whether the view has a border). On XLA CPU lax's convolution wins
 # for the strided layers, and with VALID padding on the bare view im2col for the stride-1 layer
-# on its 4x4 input ("mixed"); with a border (maps 12, 5, 3) lax's wins for all three, by 10 to 14%
-# in the quick preset's training loop. "lax" is flax's Conv unrolled per seed under vmap
-# (flax's Conv turns into a slow grouped convolution). Fusing the networks ("fused") measured
-# no faster than unrolled.
+# on its 4x4 input ("mixed"); with a border (maps 12, 5, 3) lax's wins for all three
+# (docs/performance.md, "The convolution of a view with a border"). "lax" is flax's Conv
+# unrolled per seed under vmap (flax's Conv turns into a slow grouped convolution). Fusing the
+# networks ("fused") measured no faster than unrolled.
 _AUTO_CONV = {
     ("cpu", "VALID", False): "mixed",
     ("cpu", "VALID", True): "lax",

@@ -109,7 +109,7 @@ def random_lines(
 ) -> list[str]:
     """One line per variant: its returns at `priorities` (baseline[v]: ca, fc, rg, ...) against
     the random policy's, per objective, with how many of its `seeds[v]` beat it (`beating`, as
-    `seeds_beating_random`; without, as in a results.json written before that count)."""
+    `seeds_beating_random`; without, for a results.json that has no such count)."""
     at = ", ".join(f"{x:g}" for x in priorities)
     lines = []
     for v, returns in baseline.items():

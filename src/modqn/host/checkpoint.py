@@ -17,8 +17,8 @@ interrupted save never touches the previous checkpoint; a checkpoint that fails 
 reported by path and the previous one is used instead.
 
 Trees are saved packed (`modqn.host.packed`: one flat array per dtype, with checksums that a
-restore compares). Checkpoints written before packing (items `state` and `params` instead of
-`packed_state` and `packed_params`) or before checksums still restore.
+restore compares). The unpacked format (items `state` and `params` instead of `packed_state`
+and `packed_params`), and checkpoints without checksums, restore too.
 """
 
 from __future__ import annotations
@@ -280,7 +280,7 @@ class CheckpointStore:
 
     def _restore(self, manager, step: int, trees: dict[str, Any], meta: bool = False) -> dict:
         """The items `trees` names ({'state' or 'params': a tree like it}) of checkpoint
-        `step`, packed or (checkpoints written before packing) not; with `meta`, its meta
+        `step`, packed or (the unpacked format) not; with `meta`, its meta
         (without the checksums, which are compared here: ChecksumError if they differ)."""
         folder = Path(manager.directory) / str(step)
         unpacked = {name: (folder / name).exists() for name in trees}
@@ -293,7 +293,7 @@ class CheckpointStore:
         args["meta"] = ocp.args.JsonRestore()
         restored = manager.restore(step, args=ocp.args.Composite(**args))
         saved_meta = dict(restored["meta"])
-        sums = saved_meta.pop(CHECKSUMS, {})  # none in checkpoints written before checksums
+        sums = saved_meta.pop(CHECKSUMS, {})  # the unchecksummed format has none
         out = {}
         for name, like in trees.items():
             if unpacked[name]:

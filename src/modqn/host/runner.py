@@ -238,7 +238,7 @@ def _recorded_config(info: dict, fallback: Config) -> Config:
 
 def _edits(info: dict, current: Config) -> list[tuple[str, object, object]]:
     """The fields of config.json (`current`) changed since the run wrote it: none when its
-    checksum is run.json's (or run.json has none: a run written before checksums)."""
+    checksum is run.json's, or run.json records none."""
     recorded = info.get("config_sha256")
     if recorded is None or recorded == config_checksum(current):
         return []
