@@ -179,8 +179,8 @@ def _worker_env(cores: frozenset[int]) -> dict[str, str]:
 # as KeyboardInterrupt even where the caller ignores SIGINT (a background job of a shell): that
 # is how a worker is stopped cleanly. On Linux it asks for SIGINT when its parent ends
 # (prctl PR_SET_PDEATHSIG = 1), so that a caller killed outright (kill -9) leaves no worker
-# training on, holding its run's lock; a parent gone before that request (its pid, argv[2], is
-# no longer the parent's) stops it at once.
+# training on, holding its run's lock; a parent gone before that request (its pid, argv[2],
+# differs from os.getppid()) stops it at once.
 _PINNED_BOOT = (
     "import ctypes, importlib, os, signal, sys; "
     "signal.signal(signal.SIGINT, signal.default_int_handler); "
