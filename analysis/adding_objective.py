@@ -76,7 +76,7 @@ def main() -> None:
         args.episodes or cfg.eval.episodes,
         cfg.eval.seed,
         cfg.eval.max_steps,
-        cfg.env.to_params(),
+        cfg.env,
     )
     print(_row("uniformly random policy", None, random.mean_returns()[0, 0, 0]))
 

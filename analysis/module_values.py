@@ -73,7 +73,7 @@ def main() -> None:
     rg = OBJECTIVE_SHORT.index("rg")
     for run_dir in args.runs:
         run = load_run(run_dir, which=args.which)
-        net = jax.jit(make_network(run.config.network).apply)
+        net = jax.jit(make_network(run.config.network, run.spec).apply)
         for seed_index, seed in enumerate(run.seeds):
             params = jax.tree.map(lambda x, i=seed_index: x[i], run.params)
             print(f"\n{run_dir}, seed {seed} ({args.which} checkpoint)")

@@ -46,7 +46,7 @@ def main() -> None:
     scale = jax.jit(jax.vmap(jax.vmap(scale_q)))  # [O, T, A]
     for path in args.runs:
         run = load_run(path, which=args.which)
-        apply = jax.jit(make_network(run.config.network).apply)
+        apply = jax.jit(make_network(run.config.network, run.spec).apply)
         d_used = "" if run.config.train.decision_values else " (not used)"
         for index, seed in enumerate(run.seeds):
             params = jax.tree.map(lambda x, i=index: x[i], run.params)
