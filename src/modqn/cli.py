@@ -27,10 +27,13 @@ COMMANDS = {
 }
 
 
-def parse_priorities(text: str | None) -> tuple[float, ...] | None:
-    """'0.5,0.3,0.2' (or space-separated) -> a validated priority vector."""
+def parse_priorities(text: str | tuple[str, ...] | None) -> tuple[float, ...] | None:
+    """`--priorities 0.5 0.3 0.2`, as `--train.priorities` takes them (or '0.5,0.3,0.2') -> a
+    validated priority vector."""
     if text is None:
         return None
+    if not isinstance(text, str):
+        text = " ".join(text)
     parts = [p for p in text.replace(",", " ").split() if p]
     try:
         values = [float(p) for p in parts]
@@ -78,8 +81,9 @@ class EvaluateArgs:
 
     runs: tyro.conf.Positional[tuple[Path, ...]]
     """Run folders (one or many, either variant)."""
-    priorities: str | None = None
-    """One priority vector, e.g. 0.5,0.3,0.2 (a zero switches that module off)."""
+    priorities: tuple[str, ...] | None = None
+    """One priority vector, e.g. 0.5 0.3 0.2 (or 0.5,0.3,0.2; a zero switches that module
+    off)."""
     priority_sets: Literal["default", "paper", "family"] = "default"
     """Priority sets (unless --priorities is given): paper, the paper's ten for Cleaner; family,
     the simplex's centre, corners and pairwise mixes of the env's objectives; default, paper
@@ -125,8 +129,8 @@ class RenderArgs:
 
     run: tyro.conf.Positional[Path]
     """Run folder."""
-    priorities: str = "1,1,1"
-    """Priority vector, e.g. 0.5,0.3,0.2."""
+    priorities: tuple[str, ...] = ("1", "1", "1")
+    """Priority vector, e.g. 0.5 0.3 0.2 (or 0.5,0.3,0.2)."""
     out: Path = Path("episode.mp4")
     """Output file, .mp4 or .gif."""
     seed_index: int = 0
@@ -143,8 +147,8 @@ class PlayArgs:
 
     run: tyro.conf.Positional[Path]
     """Run folder."""
-    priorities: str = "1,1,1"
-    """Starting priorities."""
+    priorities: tuple[str, ...] = ("1", "1", "1")
+    """Starting priorities, e.g. 1 0.5 1."""
 
 
 @dataclass
