@@ -382,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
     from modqn.apps.play import PlayError
     from modqn.envs import EnvSpecError
     from modqn.host.checkpoint import RunError, RunWarning
-    from modqn.host.runner import stopping_on_signals
+    from modqn.host.signals import stopping_on_signals
 
     warnings.showwarning, default_show = _one_line_warnings(RunWarning)
     try:
@@ -399,7 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     except (Interrupted, KeyboardInterrupt) as interrupted:
         import signal
 
-        from modqn.host.runner import sigint_ignored
+        from modqn.host.signals import sigint_ignored
 
         said = f"; {interrupted}" if isinstance(interrupted, Interrupted) else ""
         signum = getattr(interrupted, "signum", None) or signal.SIGINT

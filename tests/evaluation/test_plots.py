@@ -19,7 +19,7 @@ from modqn.evaluation.plots import (
     training_curves_figure,
 )
 from modqn.evaluation.rollouts import Trace
-from modqn.host.runner import metric_columns
+from modqn.host.metrics import metric_columns
 
 METRIC_COLUMNS = metric_columns(("ca", "fc", "rg"))
 

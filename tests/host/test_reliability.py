@@ -17,7 +17,8 @@ import pytest
 from modqn.cli import main
 from modqn.config import Config
 from modqn.host.checkpoint import load_run
-from modqn.host.runner import read_metrics, train_run
+from modqn.host.metrics import read_metrics
+from modqn.host.runner import train_run
 
 # The smoke preset with 2 seeds, as tests/host/test_runner.py: one compiled program per session.
 CONFIG = Config.smoke()
@@ -61,20 +62,20 @@ def test_a_crash_in_the_metrics_rewrite_leaves_the_file_whole(
     part_run, full_run, tmp_path, monkeypatch
 ):
     """Failure 3: the rewrite of metrics.csv on resume truncated the file before writing it."""
-    import modqn.host.runner as runner
+    import modqn.host.metrics as metrics
 
     run = _copy(part_run, tmp_path)
     before = (run / "metrics.csv").read_bytes()
-    writer = runner.csv.writer
+    writer = metrics.csv.writer
 
     def killed(*args, **kwargs):  # the process dies as the rewrite begins
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runner.csv, "writer", killed)
+    monkeypatch.setattr(metrics.csv, "writer", killed)
     with pytest.raises(KeyboardInterrupt):
         train_run(CONFIG, run, seeds=2, resume=True, progress=False)
     assert (run / "metrics.csv").read_bytes() == before
-    monkeypatch.setattr(runner.csv, "writer", writer)
+    monkeypatch.setattr(metrics.csv, "writer", writer)
     train_run(CONFIG, run, seeds=2, resume=True, progress=False)
     _assert_same_run(run, full_run)
 
@@ -307,7 +308,7 @@ def test_ctrl_c_before_run_json_does_not_advise_resume(tmp_path, monkeypatch, ca
 
 def test_an_edited_config_is_named_and_taken_only_when_accepted(part_run, tmp_path, capsys):
     """A valid edit of the run's config.json (its learning rate) was taken silently."""
-    from modqn.host.runner import config_checksum
+    from modqn.host.run_folder import config_checksum
 
     run = _copy(part_run, tmp_path)
     config = json.loads((run / "config.json").read_text())

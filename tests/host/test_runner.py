@@ -16,7 +16,8 @@ from modqn.agent.loop import make_train
 from modqn.config import Config, ConfigError, EvalConfig, NetworkConfig
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.host.checkpoint import RUN_FORMAT, RunError, RunWarning, load_run
-from modqn.host.runner import read_metrics, select_best, train_run
+from modqn.host.metrics import read_metrics, select_best
+from modqn.host.runner import train_run
 
 # The smoke preset with 2 seeds: the same compiled training program as the CLI and
 # reproduction tests, compiled once per session (tests/conftest.py).
@@ -525,7 +526,7 @@ def test_a_run_being_trained_is_refused_and_kept(full_run, tmp_path):
 
 
 def test_force_empties_the_run_under_its_lock(full_run, tmp_path, monkeypatch):
-    import modqn.host.runner as runner
+    import modqn.host.run_folder as run_folder
     from modqn.host.lock import check_not_in_use
 
     copy = tmp_path / "replaced"
@@ -540,8 +541,8 @@ def test_force_empties_the_run_under_its_lock(full_run, tmp_path, monkeypatch):
         refused.append(Path(path).name)
         rmtree(path, *args, **kwargs)
 
-    monkeypatch.setattr(runner.shutil, "rmtree", checked_rmtree)
-    runner.prepare_run_dir(copy, CONFIG, 1, 0, resume=False, force=True)
+    monkeypatch.setattr(run_folder.shutil, "rmtree", checked_rmtree)
+    run_folder.prepare_run_dir(copy, CONFIG, 1, 0, resume=False, force=True)
     assert "checkpoints" in refused
     assert [p.name for p in copy.iterdir()] == [".lock"]
     assert (copy / ".lock").stat().st_ino == lock_inode  # the same lock, never deleted
@@ -574,7 +575,7 @@ def test_a_second_ctrl_c_is_ignored_while_the_first_is_handled():
     import os
     import signal
 
-    from modqn.host.runner import sigint_ignored
+    from modqn.host.signals import sigint_ignored
 
     before = signal.getsignal(signal.SIGINT)
     with sigint_ignored():

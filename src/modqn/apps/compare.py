@@ -434,7 +434,11 @@ def run_comparison(
                     eval_env = make_env(setup, for_baselines=True)
                 start = time.perf_counter()
                 returns, discounted = evaluate_policy(
-                    policy.eval, eval_env, weights, preset.eval_episodes, preset.eval_seed,
+                    policy.eval,
+                    eval_env,
+                    weights,
+                    preset.eval_episodes,
+                    preset.eval_seed,
                     preset.gamma,
                 )
                 eval_wall = time.perf_counter() - start
@@ -480,8 +484,15 @@ def machine() -> dict:
     return info
 
 
-METRICS = ("hypervolume", "expected_utility", "utility_at_own_weight", "igd", "cardinality",
-           "train_seconds", "steps_per_second")
+METRICS = (
+    "hypervolume",
+    "expected_utility",
+    "utility_at_own_weight",
+    "igd",
+    "cardinality",
+    "train_seconds",
+    "steps_per_second",
+)
 
 
 def summary_rows(results: dict) -> list[dict]:
@@ -568,16 +579,21 @@ def plot(results: dict, path: Path, smooth: int = 20) -> None:
                     axes[r, o].plot(grid, mean[:, o], color=colours.get(name), label=name)
             points = np.asarray([run["discounted_returns"] for run in runs])  # [S, W, O]
             axes[r, num_obj].scatter(
-                points[..., 0].ravel(), points[..., -1].ravel(), color=colours.get(name),
-                label=name, alpha=0.6, s=14,
+                points[..., 0].ravel(),
+                points[..., -1].ravel(),
+                color=colours.get(name),
+                label=name,
+                alpha=0.6,
+                s=14,
             )
         for o in range(num_obj):
             axes[r, o].set_title(f"{env_id}: {spec[o]} (training episodes)", fontsize=9)
             axes[r, o].set_xlabel("environment steps")
         if entry["known_front"] is not None:
             front = np.asarray(entry["known_front"])
-            axes[r, num_obj].scatter(front[:, 0], front[:, -1], marker="x", color="k",
-                                     label="true front", s=18)
+            axes[r, num_obj].scatter(
+                front[:, 0], front[:, -1], marker="x", color="k", label="true front", s=18
+            )
         axes[r, num_obj].set_title(f"{env_id}: evaluated (discounted)", fontsize=9)
         axes[r, num_obj].set_xlabel(spec[0])
         axes[r, num_obj].set_ylabel(spec[-1])

@@ -74,7 +74,7 @@ def _finished(job: Job) -> bool:
     """Whether job's run folder holds the finished run of job's config (checked as a resume
     is: a finished run of another config is an error, not a result)."""
     from modqn.host.checkpoint import read_run_info
-    from modqn.host.runner import prepare_run_dir
+    from modqn.host.run_folder import prepare_run_dir
 
     if not job.resume:
         return False

@@ -265,13 +265,11 @@ def train_in_processes(
     any worker starts (`prepare_run_dir`, `initial_modules`), so a bad folder or source fails
     here, not in a worker. Raises WorkerError if a worker fails: the others are stopped and
     keep their last complete checkpoint."""
-    from modqn.host.runner import (
-        Stopped,
-        TrainProgress,
-        initial_modules,
-        prepare_run_dir,
-        read_metrics,
-    )
+    from modqn.host.metrics import read_metrics
+    from modqn.host.progress import TrainProgress
+    from modqn.host.run_folder import prepare_run_dir
+    from modqn.host.runner import initial_modules
+    from modqn.host.signals import Stopped
 
     if len(groups) != len(jobs):
         raise ValueError(f"{len(jobs)} jobs need {len(jobs)} core groups, got {len(groups)}")
@@ -330,7 +328,8 @@ def _main(argv: list[str]) -> None:
     print(f"modqn worker: {spec['out']} on CPU cores {sorted(os.sched_getaffinity(0))}", flush=True)
     if os.environ.get("XLA_FLAGS"):
         print(f"modqn worker: XLA_FLAGS={os.environ['XLA_FLAGS']}", flush=True)
-    from modqn.host.runner import stopping_on_signals, train_run
+    from modqn.host.runner import train_run
+    from modqn.host.signals import stopping_on_signals
 
     with stopping_on_signals():  # SIGTERM and SIGHUP stop it as SIGINT does
         train_run(
