@@ -102,8 +102,7 @@ def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[Ev
         if is_jax_env(run.config.env.id):
             results.append(evaluate(*args, run.config.env))
         else:
-            network, sets, *rest = args[1:]
-            results.append(evaluate_gym(args[0], network, run.spec, sets, *rest))
+            results.append(evaluate_gym(*args, run.spec))
     return results
 
 
@@ -128,13 +127,13 @@ def random_policy_returns(config, episodes: int, spec: EnvSpec | None = None) ->
         result = evaluate_gym(
             [params],
             config.network,
-            spec,
             [(0.0,) * spec.num_objectives],
             episodes,
             config.eval.seed,
             config.eval.max_steps,
             [False],
             1.0,
+            spec,
         )
     means = result.returns[0, 0, 0].mean(axis=0)
     return np.append(means, means.sum())

@@ -282,15 +282,16 @@ def _greedy_jit(net, params, obs, priorities, keys, use_dv, mu_scale, objectives
 def evaluate_gym(
     params_by_run: Sequence[Params],
     network_config: NetworkConfig,
-    spec: EnvSpec,
     priority_sets,
     episodes: int,
     eval_seed: int,
     max_steps: int | None,
     use_decision_values: Sequence[bool],
-    mu_scale: float = 0.01,
+    mu_scale: float,
+    spec: EnvSpec,
 ) -> EvalResult:
-    """`evaluate` for a Gymnasium environment (`spec.id`), stepped on the host: episode i of
+    """`evaluate`, with the same arguments, for the Gymnasium environment `spec.id` (in place of
+    `evaluate`'s JAX env), stepped on the host: episode i of
     every model, seed and priority set is reset with seed `eval_seed + i`, and its mu keys
     come from `episode_keys` as in `evaluate`. Every episode of one model and seed is one
     batch for the networks; `max_steps` (default the env's limit) ends episodes early."""
