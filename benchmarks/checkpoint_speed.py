@@ -45,7 +45,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
     config = Config.preset_named(args.preset)
-    init, _ = compiled_trainer(config)
+    init, _ = compiled_trainer(config, args.seeds)
     state = jax.block_until_ready(init(seed_keys(0, args.seeds)))
     params = state.learner.params
     meta = {"step": 0, "best_score": [0.0] * args.seeds, "episodes": [0] * args.seeds}

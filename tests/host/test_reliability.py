@@ -194,8 +194,8 @@ def _signalled_in_chunk(monkeypatch, signum: int, at: int) -> None:
 
     compiled = runner.compiled_trainer
 
-    def signalled(config):
-        init, run_chunk = compiled(config)
+    def signalled(config, members):
+        init, run_chunk = compiled(config, members)
 
         def chunk(state, t0):
             if int(t0) == at:

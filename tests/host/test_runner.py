@@ -76,8 +76,8 @@ def _chunk_starts(monkeypatch) -> list[int]:
 
     starts, compiled = [], runner.compiled_trainer
 
-    def spied(config):
-        init, run_chunk = compiled(config)
+    def spied(config, members):
+        init, run_chunk = compiled(config, members)
 
         def chunk(state, t0):
             starts.append(int(t0))
@@ -218,8 +218,8 @@ def test_a_diverged_training_stops_and_keeps_its_good_checkpoints(tmp_path, monk
 
     compiled = runner.compiled_trainer
 
-    def poisoned(config):  # seed 1's parameters become NaN in the third chunk
-        init, run_chunk = compiled(config)
+    def poisoned(config, members):  # seed 1's parameters become NaN in the third chunk
+        init, run_chunk = compiled(config, members)
 
         def chunk(state, t0):
             state, metrics = run_chunk(state, t0)
@@ -298,7 +298,7 @@ def test_the_shared_program_ignores_exactly_the_fields_it_drops():
 def test_fresh_and_resumed_runs_share_one_compiled_chunk(full_run, tmp_path):
     from modqn.host.runner import compiled_trainer
 
-    _, run_chunk = compiled_trainer(CONFIG)
+    _, run_chunk = compiled_trainer(CONFIG, 2)
     compiled = run_chunk._cache_size()  # full_run's 2 seeds (and other tests' seed counts)
     assert compiled >= 1
     part = train_run(_with_steps(200), tmp_path / "part", seeds=2, progress=False)
@@ -311,7 +311,7 @@ def test_the_variant_and_the_priorities_reach_the_training_state():
 
     for use_dv, priorities in ((True, (1.0, 1.0, 1.0)), (False, (0.2, 0.3, 0.5))):
         train = dataclasses.replace(CONFIG.train, decision_values=use_dv, priorities=priorities)
-        init, _ = compiled_trainer(CONFIG.replace(train=train))
+        init, _ = compiled_trainer(CONFIG.replace(train=train), 2)
         state = init(jax.random.split(jax.random.key(0), 2))
         np.testing.assert_array_equal(state.use_decision_values, [use_dv, use_dv])
         np.testing.assert_allclose(state.priorities, [priorities, priorities], rtol=1e-6)
@@ -357,7 +357,7 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(
     source, added = load_run(full_run, "best"), load_run(out, "last")
     for i in (0, 1):  # loaded from the source's best checkpoint, seed by seed, and kept
         _assert_same_params(added.params[i], source.params[i])
-    init, _ = compiled_trainer(config)
+    init, _ = compiled_trainer(config, 2)
     fresh = init(seed_keys(0, 2))
     assert any(
         not np.array_equal(a, b)
@@ -553,8 +553,8 @@ def test_an_interrupted_training_says_so_in_its_run_file(tmp_path, monkeypatch):
 
     compiled = runner.compiled_trainer
 
-    def stopped(config):  # Ctrl-C during the third chunk
-        init, run_chunk = compiled(config)
+    def stopped(config, members):  # Ctrl-C during the third chunk
+        init, run_chunk = compiled(config, members)
 
         def chunk(state, t0):
             if int(t0) == 2 * CONFIG.train.chunk_steps:

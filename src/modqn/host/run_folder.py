@@ -156,7 +156,7 @@ def _check_same_state_shapes(out: Path, old: Config, new: Config, seeds: int) ->
     """Changes a resume takes must keep the training state's shapes (the checkpoint's)."""
     from modqn.host.runner import compiled_trainer  # the runner checks folders before it trains
 
-    init_old, init_new = compiled_trainer(old)[0], compiled_trainer(new)[0]
+    init_old, init_new = compiled_trainer(old, seeds)[0], compiled_trainer(new, seeds)[0]
     keys = jax.eval_shape(lambda: seed_keys(0, seeds))
     a, b = jax.eval_shape(init_old, keys), jax.eval_shape(init_new, keys)
     if jax.tree.structure(a) != jax.tree.structure(b) or any(

@@ -8,7 +8,9 @@ import dataclasses
 import functools
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +39,7 @@ from modqn.host.metrics import (
 )
 from modqn.host.progress import TrainProgress
 from modqn.host.run_folder import check_run_args, config_checksum, prepare_run_dir
+from modqn.host.sharding import member_mesh, over_devices, shard_members
 from modqn.host.signals import sigint_ignored
 from modqn.tree import committed, where_leading
 
@@ -53,26 +56,38 @@ def env_spec(config: Config) -> EnvSpec:
     return gym_spec(config.env.id, config.env.max_steps)
 
 
-def trainer_for(config: Config):
-    """`init(keys)` and `run_chunk(states, t0)` over a leading seed axis: the jitted loop for
-    a JAX environment, the host loop for a Gymnasium one."""
-    if is_jax_env(config.env.id):
-        return compiled_trainer(config)
-    from modqn.host.gym_loop import host_trainer
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One training run: `seeds` seeds of `config` from seed `seed`, in the run folder `out`."""
 
-    return host_trainer(config)
+    name: str
+    config: Config
+    out: Path
+    seeds: int
+    seed: int = 0
+    resume: bool = False
+    force: bool = False
+    accept_config_changes: bool = False
 
 
-def compiled_trainer(config: Config):
-    """Jitted `init(keys)` and `run_chunk(states, t0)` for `config`, over a leading seed axis
-    (`train.seed_layout`).
+class MemberTrainer(NamedTuple):
+    """A training over a batch of members (the seeds of one or more runs).
 
-    The variant and the priorities are array inputs, so configs that differ only in them
-    (MODQN-DV and MODQN, say) share one compilation; so do configs that differ only in what
-    the host alone uses (the run's length, checkpoints kept, the model-selection window and
-    the evaluation settings, where the initial modules came from), e.g. a run and its
-    resumption to more steps.
-    """
+    `init(keys)` gives one run's seeds ([S] keys), with its variant and priorities; `place(states)`
+    puts a batch of members where `run_chunk(states, t0)` takes it (sharded over the devices
+    for a JAX environment)."""
+
+    init: Callable
+    run_chunk: Callable
+    place: Callable
+
+
+def shared_config(config: Config) -> Config:
+    """`config` without what is an array of the training state (the variant, the priorities) or
+    used by the host alone (the run's length, checkpoints kept, the model-selection window, the
+    evaluation settings, where initial modules came from): configs with the same shared config
+    train in one compiled program, e.g. MODQN-DV and MODQN, or a run and its resumption to
+    more steps."""
     shared_train = dataclasses.replace(
         config.train,
         decision_values=True,
@@ -82,9 +97,27 @@ def compiled_trainer(config: Config):
         best_window=1,
         init_modules=(),
     )
-    init, run_chunk = _compiled(
-        config.replace(train=shared_train, eval=EvalConfig(), preset="custom")
-    )
+    return config.replace(train=shared_train, eval=EvalConfig(), preset="custom")
+
+
+def trainer_for(config: Config, members: int) -> MemberTrainer:
+    """The training of `members` members, `init` giving `config`'s: the jitted loop for a JAX
+    environment (sharded over the local devices, `modqn.host.sharding`), the host loop for a
+    Gymnasium one."""
+    if is_jax_env(config.env.id):
+        init, run_chunk = compiled_trainer(config, members)
+        mesh = member_mesh(members)
+        return MemberTrainer(init, run_chunk, lambda states: shard_members(states, mesh))
+    from modqn.host.gym_loop import host_trainer
+
+    return MemberTrainer(*host_trainer(config), committed)
+
+
+def compiled_trainer(config: Config, members: int):
+    """Jitted `init(keys)` (one run's seeds, with `config`'s variant and priorities) and
+    `run_chunk(states, t0)` for a batch of `members` members over the local devices
+    (`train.seed_layout` on each), compiled once per shared config and member count."""
+    init, run_chunk = _compiled(shared_config(config), members)
     use_dv = jnp.asarray(config.train.decision_values)
     objectives = make_env(config.env).spec.objectives
     priorities = jnp.asarray(config.train.priorities_for(objectives), jnp.float32)
@@ -92,11 +125,13 @@ def compiled_trainer(config: Config):
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(config: Config):
+def _compiled(config: Config, members: int):
     trainer = make_train(config)
+    mesh = member_mesh(members)
     init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
-    run_chunk = jax.jit(over_seeds(trainer.run_chunk, config.train.seed_layout), donate_argnums=0)
-    return init, run_chunk
+    platform = mesh.devices.flat[0].platform
+    per_device = over_seeds(trainer.run_chunk, config.train.seed_layout, platform)
+    return init, jax.jit(over_devices(per_device, mesh), donate_argnums=0)
 
 
 # One program each, stored in the compilation cache, instead of one small program per leaf.
@@ -164,18 +199,54 @@ def train_run(
     progress: bool = True,
     accept_config_changes: bool = False,
 ) -> Path:
-    """Train `seeds` seeds of `config` in one program (`train.seed_layout`), writing the run
-    folder `out`. A resume refuses a config that differs from the run's (an edit of its
-    config.json included) unless `accept_config_changes` (`prepare_run_dir`).
+    """Train `seeds` seeds of `config` in one program (`train.seed_layout` on each device, the
+    seeds spread over the local devices), writing the run folder `out`. A resume refuses a
+    config that differs from the run's (an edit of its config.json included) unless
+    `accept_config_changes` (`prepare_run_dir`).
 
     A fresh run starts the modules of `train.init_modules` (online and target networks) from
     the runs named there; a resumed run continues from its own checkpoint (or, stopped before
     its first one, loads them then).
     """
-    out = Path(out)
-    check_run_args(seeds, seed, resume, force)
-    tc = config.train
-    spec = env_spec(config)  # an unknown or unusable environment fails before any work
+    job = Job(Path(out).name, config, Path(out), seeds, seed, resume, force, accept_config_changes)
+    return train_runs([job], progress)[0]
+
+
+def train_runs(jobs: Sequence[Job], progress: bool = True) -> list[Path]:
+    """Train several runs as one program, their seeds side by side in one batch of members
+    over the local devices; each run writes its own folder as `train_run` writes it, and
+    trains exactly as it would alone. The runs must differ only in what the training state
+    holds as arrays or the host alone uses (`shared_config`: the variant, the priorities, the
+    seeds, the length of a resumed run...), and have the same number of steps to train."""
+    if not jobs:
+        return []
+    prepared = [_check_job(job) for job in jobs]  # every job checked before a folder is touched
+    _check_trainable_together(jobs, [spec for spec, _ in prepared])
+    folders = []
+    with contextlib.ExitStack() as holding:
+        for job, (spec, modules) in zip(jobs, prepared, strict=True):
+            folders.append(_open_folder(job, spec, modules, holding))
+        try:
+            _train_in_folders(folders, prepared[0][0], progress)
+        except Exception as error:
+            _close_stores(folders)
+            reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
+            for folder in folders:
+                _mark_failed(folder.job.out, reason)
+            if isinstance(error, OSError):
+                names = ", ".join(str(f.job.out) for f in folders)
+                raise ckpt.RunError(f"{names}: training failed ({reason})") from error
+            raise
+    return [job.out for job in jobs]
+
+
+def _check_job(job: Job) -> tuple[EnvSpec, dict]:
+    """The checks of one run that touch no folder: its arguments, its environment (an unknown
+    or unusable one fails before any work), its config against the environment's spec; and
+    its initial modules, loaded now, so that a bad source never costs an existing run."""
+    check_run_args(job.seeds, job.seed, job.resume, job.force)
+    config, tc = job.config, job.config.train
+    spec = env_spec(config)
     config.check_for(spec)
     if tc.learning_starts >= tc.total_steps and len(tc.frozen) < spec.num_objectives:
         raise ConfigError(
@@ -183,16 +254,69 @@ def train_run(
             f"{tc.total_steps}, so no module would learn"
         )
     modules = {}
-    if config.train.init_modules and not resume:
-        # Loaded before the folder is touched: a bad source never costs an existing run.
-        modules = initial_modules(config, seeds, replacing=out if force else None)
-    resuming = prepare_run_dir(out, config, seeds, seed, resume, force, accept_config_changes)
+    if tc.init_modules and not job.resume:
+        modules = initial_modules(config, job.seeds, replacing=job.out if job.force else None)
+    return spec, modules
+
+
+def _check_trainable_together(jobs: Sequence[Job], specs: Sequence[EnvSpec]) -> None:
+    first = jobs[0]
+    outs = [job.out.resolve() for job in jobs]
+    if len(set(outs)) < len(outs):
+        raise ConfigError("runs trained together need a run folder each")
+    for job, spec in zip(jobs[1:], specs[1:], strict=True):
+        if spec != specs[0] or shared_config(job.config) != shared_config(first.config):
+            raise ConfigError(
+                f"{job.out} and {first.out} cannot train as one program: their configs differ "
+                "in more than the variant, the priorities and what the host alone uses"
+            )
+        if job.config.train.total_steps != first.config.train.total_steps:
+            raise ConfigError(
+                f"{job.out} and {first.out} cannot train as one program: train.total_steps "
+                f"{job.config.train.total_steps} against {first.config.train.total_steps}"
+            )
+    if len(jobs) > 1 and not is_jax_env(first.config.env.id):
+        raise ConfigError(
+            f"{first.config.env.id} runs in the host loop, which trains one run at a time"
+        )
+
+
+@dataclasses.dataclass
+class _Folder:
+    """One run folder of a training and where its run stands."""
+
+    job: Job
+    info: dict
+    resuming: bool
+    modules: dict
+    store: ckpt.CheckpointStore | None = None
+    step: int = 0
+    rows: list = dataclasses.field(default_factory=list)
+    best_score: list = dataclasses.field(default_factory=list)
+    counts: list = dataclasses.field(default_factory=list)
+
+    @property
+    def seed_ids(self) -> list[int]:
+        return self.info["seeds"]
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.job.out / "metrics.csv"
+
+
+def _open_folder(job: Job, spec: EnvSpec, modules: dict, holding: contextlib.ExitStack):
+    """Check, create and hold `job`'s folder; a fresh run's run.json and config.json are
+    written first: from then on the folder is a run that --resume continues."""
+    config, out = job.config, job.out
+    resuming = prepare_run_dir(
+        out, config, job.seeds, job.seed, job.resume, job.force, job.accept_config_changes
+    )
     ckpt.make_folder(out, "out")
     info = {
         "format": ckpt.RUN_FORMAT,
         "version": ckpt.RUN_VERSION,
-        "seeds": list(range(seed, seed + seeds)),
-        "seed": seed,
+        "seeds": list(range(job.seed, job.seed + job.seeds)),
+        "seed": job.seed,
         "variant": "dv" if config.train.decision_values else "nodv",
         "status": "running",
         "steps_done": 0,
@@ -200,18 +324,11 @@ def train_run(
         "config": config.to_dict(),
         "env": spec.to_dict(),
     }
-    with hold_run(out):
-        try:
-            if not resuming:  # first: from now on the folder is a run that --resume continues
-                ckpt.write_json_atomic(out / "run.json", info)
-                ckpt.write_json_atomic(out / "config.json", config.to_dict())
-            return _train_in_folder(config, spec, out, info, resuming, modules, progress)
-        except Exception as error:
-            reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
-            _mark_failed(out, reason)
-            if isinstance(error, OSError):
-                raise ckpt.RunError(f"{out}: training failed ({reason})") from error
-            raise
+    holding.enter_context(hold_run(out))
+    if not resuming:
+        ckpt.write_json_atomic(out / "run.json", info)
+        ckpt.write_json_atomic(out / "config.json", config.to_dict())
+    return _Folder(job, info, resuming, modules)
 
 
 def _mark_failed(out: Path, reason: str) -> None:
@@ -228,79 +345,122 @@ def _mark_failed(out: Path, reason: str) -> None:
         ckpt.write_json_atomic(out / "run.json", info | {"status": "failed", "error": reason})
 
 
-def _train_in_folder(
-    config: Config,
-    spec: EnvSpec,
-    out: Path,
-    info: dict,
-    resuming: bool,
-    modules: dict,
-    progress: bool,
-) -> Path:
-    """`train_run` once its folder is checked and held: train, save, select, report."""
-    tc = config.train
-    seed_ids = info["seeds"]
-    seeds, seed = len(seed_ids), info["seed"]
-    columns = metric_columns(spec.objectives)
-    init, run_chunk = trainer_for(config)
+def _start(folder: _Folder, trainer: MemberTrainer, columns: list[str]):
+    """`folder`'s training state and best params: restored from its newest checkpoint, or
+    fresh (with its initial modules); its metrics.csv and run.json agree with that step."""
+    config, tc = folder.job.config, folder.job.config.train
+    seeds = len(folder.seed_ids)
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
     # the same compiled program.
-    state = committed(init(seed_keys(seed, seeds)))
-    store = ckpt.CheckpointStore(out, keep=tc.keep_checkpoints)
-    metrics_path = out / "metrics.csv"
-    restored = store.restore_latest(state, state.learner.params) if resuming else None
+    state = committed(trainer.init(seed_keys(folder.info["seed"], seeds)))
+    if folder.store is None:
+        folder.store = ckpt.CheckpointStore(folder.job.out, keep=tc.keep_checkpoints)
+    restored = folder.store.restore_latest(state, state.learner.params) if folder.resuming else None
     if restored is None:  # a fresh run, or one stopped before its first checkpoint
         if tc.init_modules:
-            state = committed(with_modules(state, modules or initial_modules(config, seeds)))
-        step, rows, best_score, counts = 0, [], [-np.inf] * seeds, [0] * seeds
-        if resuming:  # rows of the steps trained again are set aside, not deleted
-            _truncate_metrics(metrics_path, 0, columns)
+            modules = folder.modules or initial_modules(config, seeds)
+            state = committed(with_modules(state, modules))
+        folder.step, folder.rows = 0, []
+        folder.best_score, folder.counts = [-np.inf] * seeds, [0] * seeds
+        if folder.resuming:  # rows of the steps trained again are set aside, not deleted
+            _truncate_metrics(folder.metrics_path, 0, columns)
         best_params = _copy(state.learner.params)  # run_chunk donates `state`
     else:
-        step, state, best_params, meta = restored
-        best_score = [float(x) for x in meta["best_score"]]
-        counts = [int(x) for x in meta["episodes"]]
-        rows = _truncate_metrics(metrics_path, step, columns)
+        folder.step, state, best_params, meta = restored
+        folder.best_score = [float(x) for x in meta["best_score"]]
+        folder.counts = [int(x) for x in meta["episodes"]]
+        folder.rows = _truncate_metrics(folder.metrics_path, folder.step, columns)
     # Written once the checkpoint is restored: a resume that fails leaves the run as it was.
-    ckpt.write_json_atomic(out / "config.json", config.to_dict())
-    if not rows and step == 0:
-        ckpt.write_atomic(metrics_path, _metrics_text([], columns))
-    info["steps_done"] = step
-    ckpt.write_json_atomic(out / "run.json", info)
+    ckpt.write_json_atomic(folder.job.out / "config.json", config.to_dict())
+    if not folder.rows and folder.step == 0:
+        ckpt.write_atomic(folder.metrics_path, _metrics_text([], columns))
+    folder.info["steps_done"] = folder.step
+    ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+    return state, best_params
 
-    bar = TrainProgress(progress, {"train": (tc.total_steps, step)}, spec.objectives)
+
+def _members(tree, start: int, stop: int, total: int):
+    """The members [start, stop) of a batch of `total` members."""
+    return tree if (start, stop) == (0, total) else _take(tree, start, stop - start)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _take(tree, start: int, size: int):
+    return jax.tree.map(lambda x: jax.lax.slice_in_dim(x, start, start + size), tree)
+
+
+def _concatenated(trees: list):
+    return trees[0] if len(trees) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)
+
+
+def _train_in_folders(
+    folders: list[_Folder], spec: EnvSpec, progress: bool, until: int | None = None
+) -> None:
+    """Train the held, checked folders as one batch of members to `until` steps (default:
+    the end), saving, selecting and reporting each after every chunk."""
+    tc = folders[0].job.config.train
+    until = tc.total_steps if until is None else until
+    columns = metric_columns(spec.objectives)
+    bounds = np.cumsum([0] + [len(f.seed_ids) for f in folders])
+    members = int(bounds[-1])
+    trainers = [trainer_for(folder.job.config, members) for folder in folders]
+    trainer = trainers[0]  # the same program for every folder; their init differ
+    started = [_start(f, t, columns) for f, t in zip(folders, trainers, strict=True)]
+    steps = {folder.step for folder in folders}
+    if len(steps) > 1:  # stopped between the folders' saves: the ones behind catch up alone
+        _close_stores(folders)
+        for folder in folders:
+            if folder.step < max(steps):
+                _train_in_folders([folder], spec, progress, until=max(steps))
+        for folder in folders:
+            folder.resuming = True
+        return _train_in_folders(folders, spec, progress, until)
+    step = steps.pop()
+    state = trainer.place(_concatenated([s for s, _ in started]))
+    best_params = trainer.place(_concatenated([b for _, b in started]))
+    del started
+    seed_ids = [s for folder in folders for s in folder.seed_ids]
+
+    bar = TrainProgress(
+        progress, {f.job.name: (tc.total_steps, step) for f in folders}, spec.objectives
+    )
     interrupted = False
     last_plot, plotted_step = time.perf_counter(), None
     try:
-        while step < tc.total_steps:
-            started = time.perf_counter()
-            state, metrics = run_chunk(state, jnp.int32(step))
-            finite = np.asarray(finite_seeds(state.learner.params))
-            if not finite.all():  # nothing of this chunk is kept: the checkpoints stay good
-                info["status"] = "diverged"
-                ckpt.write_json_atomic(out / "run.json", info)
-                bad = [seed_ids[i] for i in np.flatnonzero(~finite)]
-                kept = f"the checkpoints up to step {step} are kept" if step else "nothing saved"
-                raise ckpt.RunError(
-                    f"{out}: training diverged: seed(s) {bad} have non-finite parameters after "
-                    f"step {step + tc.chunk_steps}; {kept} (a smaller train.learning_rate may help)"
+        while step < until:
+            chunk_started = time.perf_counter()
+            state, metrics = run_chunk_checked(trainer, state, step, folders, seed_ids, tc)
+            host_metrics = jax.tree.map(np.asarray, metrics)
+            take = []
+            for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
+                mine = jax.tree.map(lambda x, a=a, b=b: x[a:b], host_metrics)
+                new_rows = episode_rows(mine, step, tc.num_envs, folder.seed_ids, folder.counts)
+                _append_metrics(folder.metrics_path, new_rows)
+                folder.rows += [dict(zip(columns, map(str, r), strict=True)) for r in new_rows]
+                window = folder.job.config.train.best_window
+                chosen, folder.best_score = select_best(
+                    _recent_totals(folder.rows, folder.seed_ids, window), folder.best_score, window
                 )
-            new_rows = episode_rows(metrics, step, tc.num_envs, seed_ids, counts)
+                take += list(chosen)
             step += tc.chunk_steps
-            _append_metrics(metrics_path, new_rows)
-            rows += [dict(zip(columns, map(str, r), strict=True)) for r in new_rows]
-            take, best_score = select_best(
-                _recent_totals(rows, seed_ids, tc.best_window), best_score, tc.best_window
-            )
             best_params = _select_seeds(jnp.asarray(take), state.learner.params, best_params)
-            meta = {"step": step, "best_score": best_score, "episodes": counts}
-            store.save(step, state, state.learner.params, best_params, meta)
-            info["steps_done"] = step
-            ckpt.write_json_atomic(out / "run.json", info)
-            steps_per_s = tc.chunk_steps / (time.perf_counter() - started)
-            bar.advance("train", tc.chunk_steps, steps_per_s, rows)
+            for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
+                meta = {"step": step, "best_score": folder.best_score, "episodes": folder.counts}
+                folder.store.save(
+                    step,
+                    _members(state, int(a), int(b), members),
+                    _members(state.learner.params, int(a), int(b), members),
+                    _members(best_params, int(a), int(b), members),
+                    meta,
+                )
+                folder.step = folder.info["steps_done"] = step
+                ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+            steps_per_s = tc.chunk_steps / (time.perf_counter() - chunk_started)
+            for folder in folders:
+                bar.advance(folder.job.name, tc.chunk_steps, steps_per_s, folder.rows)
             if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
-                _plot_curve(out, metrics_path)
+                for folder in folders:
+                    _plot_curve(folder.job.out, folder.metrics_path)
                 last_plot, plotted_step = time.perf_counter(), step
     except KeyboardInterrupt:
         interrupted = True
@@ -309,18 +469,51 @@ def _train_in_folder(
         # After a Ctrl-C a second one does not cut short the saving of where the run stands.
         with sigint_ignored() if interrupted else contextlib.nullcontext():
             if interrupted:  # at the last complete checkpoint, info["steps_done"]
-                info["status"] = "interrupted"
-                ckpt.write_json_atomic(out / "run.json", info)
+                for folder in folders:
+                    folder.info["status"] = "interrupted"
+                    ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+            _close_stores(folders)
             bar.close()
-            store.close()
-    info["status"] = "complete"
-    ckpt.write_json_atomic(out / "run.json", info)
-    if plotted_step != step:  # not drawn after the last chunk already
-        _plot_curve(out, metrics_path)
-    return out
+    if step < tc.total_steps:
+        return None
+    for folder in folders:
+        folder.info["status"] = "complete"
+        ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+        if plotted_step != step:  # not drawn after the last chunk already
+            _plot_curve(folder.job.out, folder.metrics_path)
+    return None
 
 
-"""The signals that stop a command as Ctrl-C does (those the platform has)."""
+def _close_stores(folders: list[_Folder]) -> None:
+    for folder in folders:
+        if folder.store is not None:
+            folder.store.close()
+            folder.store = None
+
+
+def run_chunk_checked(trainer, state, step: int, folders, seed_ids, tc):
+    """One chunk from `step`; a member whose parameters are no longer finite stops the
+    training before anything of the chunk is kept (the checkpoints stay good)."""
+    state, metrics = trainer.run_chunk(state, jnp.int32(step))
+    finite = np.asarray(finite_seeds(state.learner.params))
+    if not finite.all():
+        bad = [seed_ids[i] for i in np.flatnonzero(~finite)]
+        bounds = np.cumsum([0] + [len(f.seed_ids) for f in folders])
+        for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
+            if not finite[a:b].all():
+                folder.info["status"] = "diverged"
+                ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+        names = ", ".join(
+            str(f.job.out)
+            for f, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True)
+            if not finite[a:b].all()
+        )
+        kept = f"the checkpoints up to step {step} are kept" if step else "nothing saved"
+        raise ckpt.RunError(
+            f"{names}: training diverged: seed(s) {bad} have non-finite parameters after "
+            f"step {step + tc.chunk_steps}; {kept} (a smaller train.learning_rate may help)"
+        )
+    return state, metrics
 
 
 def _plot_curve(out: Path, metrics_path: Path) -> None:

@@ -1,0 +1,110 @@
+"""Members over devices: a sharded training equals its members trained alone, resumes, and
+evaluates on another device count; runs that cannot share a program are refused up front."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from modqn.config import Config, ConfigError
+from modqn.evaluation.results import evaluate_loaded
+from modqn.host.checkpoint import load_run
+from modqn.host.runner import Job, train_runs
+from modqn.host.sharding import usable_devices
+
+HERE = Path(__file__).parent
+
+
+@pytest.mark.parametrize(
+    ("members", "devices", "used"), [(12, 8, 6), (12, 2, 2), (3, 2, 1), (1, 8, 1), (16, 8, 8)]
+)
+def test_the_mesh_takes_the_most_devices_that_share_the_members_evenly(members, devices, used):
+    assert usable_devices(members, list(range(devices))) == used
+
+
+def test_two_forced_host_devices_train_evaluate_and_resume_as_one_device_would(tmp_path):
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    ).strip()
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(HERE.parents[1] / "src"), *filter(None, [env.get("PYTHONPATH")])]
+    )
+    done = subprocess.run(
+        [sys.executable, str(HERE / "sharded_probe.py"), str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    probe = json.loads(done.stdout.strip().splitlines()[-1])
+    assert probe["devices"] == 2 and probe["mesh"] == 2  # 4 members, 2 on each device
+    assert probe["steps_done"] == [Config.smoke().train.total_steps] * 2
+    assert probe["same_params"] and probe["same_metrics"]  # bit for bit as alone
+    # The runs trained over two devices load and evaluate here, on one, to the same numbers.
+    runs = [load_run(tmp_path / "group" / name, "best") for name in ("dv", "nodv")]
+    assert jax.device_count() == 1 and [r.variant for r in runs] == ["dv", "nodv"]
+    here = [r.returns.tolist() for r in evaluate_loaded(runs, np.ones((1, 3)), episodes=2)]
+    assert here == probe["returns"]
+
+
+def _job(tmp_path, name: str, **train) -> Job:
+    config = Config.smoke()
+    config = config.replace(train=dataclasses.replace(config.train, **train))
+    return Job(name, config, tmp_path / name, seeds=1)
+
+
+@pytest.mark.parametrize(
+    ("other", "said"),
+    [
+        ({"learning_rate": 1e-3}, "differ in more than the variant"),
+        ({"total_steps": 800}, "train.total_steps 800 against 400"),
+    ],
+)
+def test_runs_that_cannot_share_a_program_are_refused_before_any_folder(tmp_path, other, said):
+    jobs = [_job(tmp_path, "a"), _job(tmp_path, "b", decision_values=False, **other)]
+    with pytest.raises(ConfigError, match=said):
+        train_runs(jobs, progress=False)
+    assert not any(job.out.exists() for job in jobs)
+
+
+def test_two_runs_into_one_folder_are_refused(tmp_path):
+    job = _job(tmp_path, "a")
+    with pytest.raises(ConfigError, match="a run folder each"):
+        train_runs([job, dataclasses.replace(job, name="b")], progress=False)
+    assert not job.out.exists()
+
+
+def test_runs_stopped_between_their_saves_resume_as_if_never_stopped(tmp_path, monkeypatch):
+    import modqn.host.checkpoint as ckpt
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("train.seed_layout 'auto' maps the members on CPU only")
+    jobs = [_job(tmp_path / "whole", "dv"), _job(tmp_path / "whole", "nodv", decision_values=False)]
+    train_runs(jobs, progress=False)
+    save = ckpt.CheckpointStore.save
+
+    def stopped(self, step, *args):  # the second folder's save of step 300 never happens
+        if self.run_dir.name == "nodv" and step == 300:
+            raise KeyboardInterrupt
+        return save(self, step, *args)
+
+    monkeypatch.setattr(ckpt.CheckpointStore, "save", stopped)
+    cut = [dataclasses.replace(job, out=tmp_path / "cut" / job.name) for job in jobs]
+    with pytest.raises(KeyboardInterrupt):
+        train_runs(cut, progress=False)
+    assert [json.loads((j.out / "run.json").read_text())["steps_done"] for j in cut] == [300, 200]
+    monkeypatch.setattr(ckpt.CheckpointStore, "save", save)
+    train_runs([dataclasses.replace(job, resume=True) for job in cut], progress=False)
+    for whole, resumed in zip(jobs, cut, strict=True):  # nodv caught up alone, then both
+        a, b = load_run(whole.out, "last"), load_run(resumed.out, "last")
+        for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert (whole.out / "metrics.csv").read_text() == (resumed.out / "metrics.csv").read_text()
