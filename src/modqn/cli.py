@@ -118,7 +118,10 @@ class ReproduceArgs:
     progress: bool = True
     """Show progress bars."""
     parallel: Literal["auto", "on", "off"] = "auto"
-    """Train the variants side by side, a pinned process each (auto: CPU, 2+ cores, 20k+ steps)."""
+    """Train the variants side by side, a pinned process each (auto: a CPU seen as one device,
+    2+ cores, 20k+ steps); otherwise both as one program over the local devices."""
+    steps: int | None = None
+    """Environment steps per run in place of the preset's: a shorter first try (more resumes)."""
     decision_value_losses: Literal["variant", "always"] = "variant"
     """variant: MODQN learns no decision values (the paper); always: MODQN's learn as MODQN-DV's."""
 
@@ -262,6 +265,7 @@ def _reproduce(argv: list[str]) -> None:
             progress=args.progress,
             parallel=args.parallel,
             decision_value_losses=args.decision_value_losses,
+            steps=args.steps,
         )
     except KeyboardInterrupt as stop:
         raise Interrupted(

@@ -30,7 +30,8 @@ from modqn.evaluation.reporting import (
     to_markdown,
 )
 from modqn.evaluation.results import VARIANTS, models_beating_random
-from modqn.host.parallel import Job, Parallel, choose_core_groups, train_in_processes
+from modqn.host.job import Job
+from modqn.host.parallel import Parallel, choose_core_groups, train_in_processes
 
 GIF_STEPS = 150
 
@@ -42,9 +43,11 @@ def variant_config(config: Config, variant: str) -> Config:
 def train_variants(
     config: Config, seeds: int, out: Path, progress: bool, parallel: Parallel = "auto"
 ) -> tuple[dict[str, Path], list[list[int]] | None]:
-    """Train (or resume, or find finished) out/dv and out/nodv: side by side in two processes
-    pinned to disjoint cores where `choose_core_groups` says so (on CPU), else one after the
-    other in this process. Returns the run folders and the core groups used (None: in turn)."""
+    """Train (or resume, or find finished) out/dv and out/nodv: in two processes pinned to
+    disjoint cores where `choose_core_groups` says so (on a CPU that JAX sees as one device,
+    where that is faster: docs/performance.md, "Variants and seeds over devices"), else both
+    variants and all seeds as one program over the local devices. Returns the run folders and
+    the core groups used (None: one program)."""
     jobs = [
         Job(
             name=variant,
@@ -60,12 +63,9 @@ def train_variants(
     if groups is not None:
         train_in_processes(pending, groups, logs=out, progress=progress)
     else:
-        from modqn.host.runner import train_run
+        from modqn.host.runner import train_runs
 
-        for job in pending:
-            train_run(
-                job.config, job.out, job.seeds, job.seed, resume=job.resume, progress=progress
-            )
+        train_runs(pending, progress=progress)
     cores = None if groups is None else [sorted(g) for g in groups]
     return {job.name: job.out for job in jobs}, cores
 
@@ -201,11 +201,13 @@ def reproduce(
     progress: bool = True,
     parallel: Parallel = "auto",
     decision_value_losses: str = "variant",
+    steps: int | None = None,
 ) -> Path:
     """Train MODQN-DV and MODQN over `seeds` seeds, evaluate under the paper's ten priority
     sets, and write tables, comparison, headline counts, MORL metrics and figures into out.
     `decision_value_losses` is the config field of that name (MODQN learns no decision values
-    unless it is 'always')."""
+    unless it is 'always'). `steps`: environment steps per run in place of the preset's (a
+    first, shorter try of a long preset; a later call with more resumes)."""
     from modqn.evaluation.morl_metrics import morl_summary
     from modqn.evaluation.plots import (
         plot_decision_values,
@@ -217,9 +219,10 @@ def reproduce(
     from modqn.host.checkpoint import load_run, make_folder
 
     config = Config.preset_named(preset)
-    config = config.replace(
-        train=dataclasses.replace(config.train, decision_value_losses=decision_value_losses)
-    )
+    train = dataclasses.replace(config.train, decision_value_losses=decision_value_losses)
+    if steps is not None:
+        train = dataclasses.replace(train, total_steps=steps)
+    config = config.replace(train=train)
     check_count(seeds, "seeds")
     if episodes is not None:
         check_count(episodes, "episodes")

@@ -22,7 +22,6 @@ point) when one fails or it is interrupted.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import os
 import signal
@@ -32,7 +31,8 @@ import time
 from pathlib import Path
 from typing import Literal
 
-from modqn.config import Config, ConfigError
+from modqn.config import ConfigError
+from modqn.host.job import Job
 
 POLL_S = 1.0
 """How often the caller looks at the workers' run folders."""
@@ -60,29 +60,6 @@ class WorkerError(RuntimeError):
     """A training worker failed; the message names the run and holds the tail of its log."""
 
 
-@dataclasses.dataclass(frozen=True)
-class Job:
-    """One training run: `train_run(config, out, seeds, seed, resume)` in its own process."""
-
-    name: str
-    config: Config
-    out: Path
-    seeds: int
-    seed: int = 0
-    resume: bool = False
-
-    def spec(self) -> str:
-        return json.dumps(
-            {
-                "config": self.config.to_dict(),
-                "out": str(self.out),
-                "seeds": self.seeds,
-                "seed": self.seed,
-                "resume": self.resume,
-            }
-        )
-
-
 def core_groups(n: int, cores: set[int] | frozenset[int]) -> list[frozenset[int]] | None:
     """Split `cores` into `n` disjoint groups as even as possible (the first groups take the
     extra cores), or None when there are fewer cores than groups."""
@@ -101,12 +78,13 @@ def core_groups(n: int, cores: set[int] | frozenset[int]) -> list[frozenset[int]
 
 
 def choose_core_groups(n: int, parallel: Parallel, total_steps: int) -> list[frozenset[int]] | None:
-    """Core groups for `n` parallel runs of `total_steps` steps, or None to run them one
-    after the other.
+    """Core groups for `n` parallel runs of `total_steps` steps, or None to train them as one
+    program in this process (`modqn.host.runner.train_runs`).
 
-    auto: in parallel when JAX's default backend is the CPU, the platform can pin processes,
-    there is at least one core per run and the runs have at least AUTO_MIN_STEPS steps.
-    on: in parallel whatever the length, and an error where it cannot be done. off: never."""
+    auto: in processes when JAX's default backend is the CPU seen as one device (forced host
+    devices ask for one sharded program), the platform can pin processes, there is at least
+    one core per run and the runs have at least AUTO_MIN_STEPS steps. on: in processes
+    whatever the length and the devices, and an error where it cannot be done. off: never."""
     if parallel not in ("auto", "on", "off"):
         raise ConfigError(f"parallel: must be auto, on or off, got {parallel!r}")
     if parallel == "off" or n < 2 or (parallel == "auto" and total_steps < AUTO_MIN_STEPS):
@@ -116,6 +94,8 @@ def choose_core_groups(n: int, parallel: Parallel, total_steps: int) -> list[fro
     why = None
     if jax.default_backend() != "cpu":
         why = f"the default backend is {jax.default_backend()}, not the CPU"
+    elif parallel == "auto" and jax.local_device_count() > 1:
+        return None
     elif not hasattr(os, "sched_setaffinity"):
         why = "this platform cannot pin a process to CPU cores"
     groups = None if why else core_groups(n, os.sched_getaffinity(0))
@@ -209,7 +189,12 @@ def _launch(job: Job, cores: frozenset[int], log: Path) -> subprocess.Popen:
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "w") as f:
         return pinned_python(
-            cores, "modqn.host.parallel", "_main", [job.spec()], stdout=f, stderr=subprocess.STDOUT
+            cores,
+            "modqn.host.parallel",
+            "_main",
+            [job.to_json()],
+            stdout=f,
+            stderr=subprocess.STDOUT,
         )
 
 
@@ -323,20 +308,13 @@ def train_in_processes(
 
 
 def _main(argv: list[str]) -> None:
-    """A worker (started by `_launch`, pinned already): train the run of the JSON spec argv[0]."""
-    spec = json.loads(argv[0])
-    print(f"modqn worker: {spec['out']} on CPU cores {sorted(os.sched_getaffinity(0))}", flush=True)
+    """A worker (started by `_launch`, pinned already): train the run of the JSON job argv[0]."""
+    job = Job.from_json(argv[0])
+    print(f"modqn worker: {job.out} on CPU cores {sorted(os.sched_getaffinity(0))}", flush=True)
     if os.environ.get("XLA_FLAGS"):
         print(f"modqn worker: XLA_FLAGS={os.environ['XLA_FLAGS']}", flush=True)
-    from modqn.host.runner import train_run
+    from modqn.host.runner import train_runs
     from modqn.host.signals import stopping_on_signals
 
     with stopping_on_signals():  # SIGTERM and SIGHUP stop it as SIGINT does
-        train_run(
-            Config.from_dict(spec["config"]),
-            Path(spec["out"]),
-            seeds=spec["seeds"],
-            seed=spec["seed"],
-            resume=spec["resume"],
-            progress=False,
-        )
+        train_runs([job], progress=False)

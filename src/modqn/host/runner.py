@@ -26,6 +26,7 @@ from modqn.config import (
 from modqn.envs import EnvSpec, is_jax_env
 from modqn.envs import make as make_env
 from modqn.host import checkpoint as ckpt
+from modqn.host.job import Job
 from modqn.host.lock import hold_run
 from modqn.host.metrics import (
     _append_metrics,
@@ -56,20 +57,6 @@ def env_spec(config: Config) -> EnvSpec:
     return gym_spec(config.env.id, config.env.max_steps)
 
 
-@dataclasses.dataclass(frozen=True)
-class Job:
-    """One training run: `seeds` seeds of `config` from seed `seed`, in the run folder `out`."""
-
-    name: str
-    config: Config
-    out: Path
-    seeds: int
-    seed: int = 0
-    resume: bool = False
-    force: bool = False
-    accept_config_changes: bool = False
-
-
 class MemberTrainer(NamedTuple):
     """A training over a batch of members (the seeds of one or more runs).
 
@@ -80,6 +67,7 @@ class MemberTrainer(NamedTuple):
     init: Callable
     run_chunk: Callable
     place: Callable
+    devices: int
 
 
 def shared_config(config: Config) -> Config:
@@ -107,10 +95,11 @@ def trainer_for(config: Config, members: int) -> MemberTrainer:
     if is_jax_env(config.env.id):
         init, run_chunk = compiled_trainer(config, members)
         mesh = member_mesh(members)
-        return MemberTrainer(init, run_chunk, lambda states: shard_members(states, mesh))
+        place = functools.partial(shard_members, mesh=mesh)
+        return MemberTrainer(init, run_chunk, place, mesh.devices.size)
     from modqn.host.gym_loop import host_trainer
 
-    return MemberTrainer(*host_trainer(config), committed)
+    return MemberTrainer(*host_trainer(config), committed, 1)
 
 
 def compiled_trainer(config: Config, members: int):
@@ -426,6 +415,7 @@ def _train_in_folders(
     )
     interrupted = False
     last_plot, plotted_step = time.perf_counter(), None
+    first_chunk_s, timed_s, timed_chunks = None, 0.0, 0
     try:
         while step < until:
             chunk_started = time.perf_counter()
@@ -444,6 +434,7 @@ def _train_in_folders(
                 take += list(chosen)
             step += tc.chunk_steps
             best_params = _select_seeds(jnp.asarray(take), state.learner.params, best_params)
+            timing = _timing(trainer, members, tc.chunk_steps, first_chunk_s, timed_s, timed_chunks)
             for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
                 meta = {"step": step, "best_score": folder.best_score, "episodes": folder.counts}
                 folder.store.save(
@@ -454,8 +445,14 @@ def _train_in_folders(
                     meta,
                 )
                 folder.step = folder.info["steps_done"] = step
+                folder.info["timing"] = timing
                 ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
-            steps_per_s = tc.chunk_steps / (time.perf_counter() - chunk_started)
+            elapsed = time.perf_counter() - chunk_started
+            if first_chunk_s is None:
+                first_chunk_s = elapsed
+            else:
+                timed_s, timed_chunks = timed_s + elapsed, timed_chunks + 1
+            steps_per_s = tc.chunk_steps / elapsed
             for folder in folders:
                 bar.advance(folder.job.name, tc.chunk_steps, steps_per_s, folder.rows)
             if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
@@ -474,14 +471,32 @@ def _train_in_folders(
                     ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
             _close_stores(folders)
             bar.close()
+    timing = _timing(trainer, members, tc.chunk_steps, first_chunk_s, timed_s, timed_chunks)
+    for folder in folders:
+        if first_chunk_s is not None:  # a chunk trained: the last one's time counts too
+            folder.info["timing"] = timing
+        if step >= tc.total_steps:
+            folder.info["status"] = "complete"
+        ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
     if step < tc.total_steps:
         return None
     for folder in folders:
-        folder.info["status"] = "complete"
-        ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
         if plotted_step != step:  # not drawn after the last chunk already
             _plot_curve(folder.job.out, folder.metrics_path)
     return None
+
+
+def _timing(trainer, members, chunk_steps, first_chunk_s, timed_s, timed_chunks) -> dict:
+    """run.json's `timing`, for this call of the training up to the chunk before the one just
+    saved: the first chunk's wall seconds (it holds the compilation) and the environment steps
+    per second of all members together over the chunks after it (saving included)."""
+    rate = members * chunk_steps * timed_chunks / timed_s if timed_chunks else None
+    return {
+        "devices": trainer.devices,
+        "members": members,
+        "first_chunk_s": None if first_chunk_s is None else round(first_chunk_s, 2),
+        "steps_per_s": None if rate is None else round(rate, 1),
+    }
 
 
 def _close_stores(folders: list[_Folder]) -> None:
