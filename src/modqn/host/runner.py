@@ -40,7 +40,7 @@ from modqn.host.metrics import (
 )
 from modqn.host.progress import TrainProgress
 from modqn.host.run_folder import check_run_args, config_checksum, prepare_run_dir
-from modqn.host.sharding import member_mesh, over_devices, shard_members
+from modqn.host.sharding import compiler_options, member_mesh, over_devices, shard_members
 from modqn.host.signals import sigint_ignored
 from modqn.tree import committed, where_leading
 
@@ -120,7 +120,10 @@ def _compiled(config: Config, members: int):
     init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
     platform = mesh.devices.flat[0].platform
     per_device = over_seeds(trainer.run_chunk, config.train.seed_layout, platform)
-    return init, jax.jit(over_devices(per_device, mesh), donate_argnums=0)
+    run_chunk = jax.jit(
+        over_devices(per_device, mesh), donate_argnums=0, compiler_options=compiler_options(mesh)
+    )
+    return init, run_chunk
 
 
 # One program each, stored in the compilation cache, instead of one small program per leaf.

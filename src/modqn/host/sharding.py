@@ -16,6 +16,7 @@ are written by the process that trains them.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 
 import jax
@@ -26,6 +27,20 @@ from modqn.tree import default_device
 
 AXIS = "members"
 """The mesh axis the members are laid over."""
+
+SCHEDULER = "xla_cpu_enable_concurrency_optimized_scheduler"
+
+
+def compiler_options(mesh: Mesh) -> dict[str, bool] | None:
+    """XLA options of a program sharded over several CPU devices: XLA's concurrency-optimised
+    scheduler off, as in a process on one core, since each device's share runs beside the
+    others' on the same cores (docs/performance.md, "Variants and seeds over devices"); it
+    changes the order of the operations, not their arithmetic. None elsewhere, and where
+    XLA_FLAGS sets the scheduler (the caller's choice stands)."""
+    platform = mesh.devices.flat[0].platform
+    if platform != "cpu" or mesh.devices.size < 2 or SCHEDULER in os.environ.get("XLA_FLAGS", ""):
+        return None
+    return {SCHEDULER: False}
 
 
 def usable_devices(members: int, devices: Sequence[jax.Device]) -> int:
