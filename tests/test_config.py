@@ -2,13 +2,17 @@
 
 import dataclasses
 import json
+from types import UnionType
+from typing import Annotated, Literal, Union, get_args, get_origin, get_type_hints
 
+import annotated_types as at
 import jax
 import numpy as np
 import pytest
 
 from modqn.config import (
     INT32_MAX,
+    PRESETS,
     Config,
     ConfigError,
     EnvConfig,
@@ -18,78 +22,150 @@ from modqn.config import (
     check_count,
     check_priorities,
 )
+from modqn.envs.cleaner import EnvParams
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.evaluation.paper_results import PAPER_PRIORITY_SETS
 
+SECTIONS = {"env": EnvConfig, "network": NetworkConfig, "train": TrainConfig, "eval": EvalConfig}
+
+
+def _violations(hint):
+    """Values that break each constraint of the annotated type `hint` (one per bound)."""
+    if get_origin(hint) in (Union, UnionType):
+        (hint,) = [a for a in get_args(hint) if a is not type(None)]
+    if get_origin(hint) is tuple:
+        return [(bad,) for bad in _violations(get_args(hint)[0])]
+    if get_origin(hint) is Literal:
+        return ["no-such-choice"]
+    if get_origin(hint) is not Annotated:
+        return []
+    base, *constraints = get_args(hint)
+    bad = []
+    for c in constraints:
+        for part in c if isinstance(c, at.Interval) else [c]:
+            if isinstance(part, at.Gt | at.Lt):
+                bad.append(base(next(iter(dataclasses.astuple(part)))))
+            elif isinstance(part, at.Ge):
+                bad.append(base(part.ge - 1))
+            elif isinstance(part, at.Le):
+                bad.append(base(part.le * 2 + 1))
+            elif isinstance(part, at.Predicate):
+                bad.append(float("inf"))
+            elif isinstance(part, at.MinLen):
+                bad.append("")
+    return bad
+
+
+CASES = [
+    pytest.param(section, name, bad, id=f"{section}.{name}={bad!r}")
+    for section, cls in SECTIONS.items()
+    for name, hint in get_type_hints(cls, include_extras=True).items()
+    for bad in _violations(hint)
+]
+
+
+def test_every_section_declares_constraints():
+    assert {case.values[0] for case in CASES} == set(SECTIONS)
+    assert len(CASES) > 40
+
+
+@pytest.mark.parametrize(("section", "name", "bad"), CASES)
+def test_a_value_breaking_a_declared_constraint_names_the_field_and_the_value(section, name, bad):
+    cls = SECTIONS[section]
+    with pytest.raises(ConfigError) as error:
+        cls(**{name: bad})
+    field = f"{section}.{name}[0]" if isinstance(bad, tuple) else f"{section}.{name}"
+    got = repr(bad[0] if isinstance(bad, tuple) else bad)
+    assert str(error.value).startswith(f"{field}: must ")
+    assert str(error.value).endswith(f", got {got}")
+
 
 @pytest.mark.parametrize(
-    ("overrides", "field"),
+    ("make", "message"),
     [
-        ({"learning_rate": 0.0}, "train.learning_rate"),
-        ({"learning_rate": -1e-3}, "train.learning_rate"),
-        ({"total_steps": 0}, "train.total_steps"),
-        ({"batch_size": 64, "replay_size": 32}, "train.batch_size"),
-        ({"epsilon_start": 1.5}, "train.epsilon_start"),
-        ({"epsilon_end": -0.1}, "train.epsilon_end"),
-        ({"priorities": (1.0, -1.0, 1.0)}, "train.priorities"),
-        ({"total_steps": 15_000, "chunk_steps": 10_000}, "train.total_steps"),
-        ({"num_envs": 3}, "train.num_envs"),
-        ({"grad_clip": "per_layer"}, "train.grad_clip"),
-        ({"decision_value_losses": "never"}, "train.decision_value_losses"),
-        ({"seed_layout": "pmap"}, "train.seed_layout"),
-        ({"frozen": ("fc", "fc")}, "train.frozen"),
-        ({"frozen": "ca"}, "train.frozen"),
-        ({"init_modules": "ca=runs/a"}, "train.init_modules"),
-        ({"init_modules": ("fc",)}, "train.init_modules"),
-        ({"init_modules": ("fc=",)}, "train.init_modules"),
-        ({"init_modules": ("fc=runs/a", "fc=runs/b")}, "train.init_modules"),
-        ({"adam_eps": 0.0}, "train.adam_eps"),
-        ({"adam_eps": -1.0}, "train.adam_eps"),
-        ({"reward_coupling": float("nan")}, "train.reward_coupling"),
-        ({"max_grad_norm": float("nan")}, "train.max_grad_norm"),
-        ({"max_grad_norm": -1.0}, "train.max_grad_norm"),
-        ({"mu_scale": float("inf")}, "train.mu_scale"),
-        ({"target_update_period": 2**31}, "train.target_update_period"),
-        ({"epsilon_decay_steps": 3_000_000_000}, "train.epsilon_decay_steps"),
+        (lambda: TrainConfig(learning_rate=0.0), "train.learning_rate: must be positive, got 0.0"),
+        (lambda: TrainConfig(adam_eps=-1.0), "train.adam_eps: must be positive, got -1.0"),
+        (lambda: TrainConfig(epsilon_end=-0.1), "train.epsilon_end: must lie in [0, 1], got -0.1"),
+        (lambda: TrainConfig(mu_scale=float("inf")), "train.mu_scale: must be finite, got inf"),
+        (lambda: TrainConfig(max_grad_norm=float("nan")), "train.max_grad_norm: must be non-"),
+        (lambda: TrainConfig(reward_coupling=float("nan")), "train.reward_coupling: must be fin"),
+        (lambda: TrainConfig(total_steps=0), "train.total_steps: must be positive, got 0"),
+        (lambda: TrainConfig(learning_starts=-1), "train.learning_starts: must be non-negative"),
+        (lambda: TrainConfig(priorities=(1.0, -1.0, 1.0)), "train.priorities[1]: must be non-"),
+        (
+            lambda: TrainConfig(target_update_period=2**31),
+            "train.target_update_period: must be at most 2147483647 (an int32 in the compiled "
+            "program), got 2147483648",
+        ),
+        (
+            lambda: TrainConfig(seed_layout="pmap"),
+            "train.seed_layout: must be auto, vmap or map, got 'pmap'",
+        ),
+        (lambda: TrainConfig(huber=1), "train.huber: must be true or false, got 1"),
+        (lambda: EnvConfig(max_steps=3_000_000_000), "env.max_steps: must be at most 2147483647"),
+        (lambda: EnvConfig(id=""), "env.id: must not be empty, got ''"),
+        (lambda: EnvConfig(max_chargers=4), "env.max_chargers: must lie in [0, 3], got 4"),
+        (lambda: NetworkConfig(border=1.5), "network.border: must be an integer, got 1.5"),
+        (lambda: NetworkConfig(mlp=(64, 0)), "network.mlp[1]: must be positive, got 0"),
+        (lambda: NetworkConfig(hidden=2**40), "network.hidden: must be at most 2147483647"),
+        (lambda: EvalConfig(seed=-1), "eval.seed: must lie in [0, 2**32) (a key's seed is a"),
+        (lambda: EvalConfig(seed=2**32), "eval.seed: must lie in [0, 2**32) (a key's seed is a"),
+        # Between fields.
+        (
+            lambda: TrainConfig(batch_size=64, replay_size=32),
+            "train.batch_size: 64 is larger than train.replay_size 32",
+        ),
+        (
+            lambda: TrainConfig(total_steps=15_000, chunk_steps=10_000),
+            "train.total_steps: 15000 must be a multiple of train.chunk_steps 10000",
+        ),
+        (
+            lambda: TrainConfig(num_envs=3),
+            "train.num_envs: 3 must divide or be a multiple of train_period 4",
+        ),
+        (
+            lambda: TrainConfig(num_envs=2, train_period=2, chunk_steps=5),
+            "train.chunk_steps: 5 must be a multiple of train.num_envs 2",
+        ),
+        (
+            lambda: EnvConfig(min_chargers=2, max_chargers=1),
+            "env.min_chargers/max_chargers: need min <= max, got 2..1",
+        ),
+        # Objectives and module sources.
+        (lambda: TrainConfig(frozen=("fc", "fc")), "train.frozen: an objective is repeated"),
+        (lambda: TrainConfig(frozen="ca"), "train.frozen: must be a list, got 'ca'"),
+        (
+            lambda: TrainConfig(init_modules="ca=runs/a"),
+            "train.init_modules: expected OBJECTIVE=RUN_DIR items, got 'ca=runs/a'",
+        ),
+        (
+            lambda: TrainConfig(init_modules=("fc",)),
+            "train.init_modules: expected OBJECTIVE=RUN_DIR, got 'fc'",
+        ),
+        (
+            lambda: TrainConfig(init_modules=("fc=",)),
+            "train.init_modules: expected OBJECTIVE=RUN_DIR, got 'fc='",
+        ),
+        (
+            lambda: TrainConfig(init_modules=("fc=runs/a", "fc=runs/b")),
+            "train.init_modules: an objective is repeated",
+        ),
     ],
 )
-def test_bad_train_values_name_the_field(overrides, field):
-    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        TrainConfig(**overrides)
+def test_refusals_say_what_is_asked(make, message):
+    with pytest.raises(ConfigError) as error:
+        make()
+    assert str(error.value).startswith(message)
 
 
-@pytest.mark.parametrize(
-    ("overrides", "field"),
-    [
-        ({"layout": "grouped"}, "network.layout"),
-        ({"conv": "winograd"}, "network.conv"),
-        ({"trunk": "tied"}, "network.trunk"),
-        ({"border": -1}, "network.border"),
-        ({"border": 1.5}, "network.border"),
-    ],
-)
-def test_bad_network_values_name_the_field(overrides, field):
-    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        NetworkConfig(**overrides)
-    assert NetworkConfig(layout="fused", conv="mixed").layout == "fused"
-
-
-def test_counts_beyond_int32_and_eval_seeds_beyond_uint32_are_named():
-    # Step counts reach the compiled program as int32: a larger one would not fit.
+def test_values_at_the_bounds_are_taken():
     assert TrainConfig(target_update_period=INT32_MAX).target_update_period == INT32_MAX
-    with pytest.raises(ConfigError, match=r"env\.max_steps: must be at most 2147483647"):
-        EnvConfig(max_steps=3_000_000_000)
-    with pytest.raises(ConfigError, match=r"eval\.max_steps: must be at most"):
-        EvalConfig(max_steps=2**31)
-    # A seed is a key's uint32: all of [0, 2**32), and nothing outside it.
-    assert EvalConfig(seed=2**32 - 1).seed == 2**32 - 1
-    for seed in (-1, 2**32):
-        with pytest.raises(
-            ConfigError, match=rf"eval\.seed: must lie in \[0, 2\*\*32\), got {seed}"
-        ):
-            EvalConfig(seed=seed)
-    with pytest.raises(ConfigError, match=r"network\.hidden: must be at most"):
-        NetworkConfig(hidden=2**40)
+    assert EvalConfig(seed=2**32 - 1).seed == 2**32 - 1 and EvalConfig(seed=0).seed == 0
+    assert TrainConfig(epsilon_start=0.0, epsilon_end=1.0, discount=1.0).discount == 1.0
+    assert EnvConfig(min_chargers=0, max_chargers=3).max_chargers == 3
+    assert NetworkConfig(layout="fused", conv="mixed", mlp=[8]).mlp == (8,)  # lists: tuples
+    assert TrainConfig(init_modules={"ca": "runs/a"}).init_modules == {"ca": "runs/a"}
+    assert TrainConfig(init_modules=("ca = runs/a",)).init_modules == {"ca": "runs/a"}
     assert check_count(0, "episode", 0) == 0 and check_count(INT32_MAX, "episodes") == INT32_MAX
     with pytest.raises(ConfigError, match="episodes: must be positive, got 0"):
         check_count(0, "episodes")
@@ -97,6 +173,21 @@ def test_counts_beyond_int32_and_eval_seeds_beyond_uint32_are_named():
         check_count(-1, "episode", 0)
     with pytest.raises(ConfigError, match="episode: must be at most 2147483647"):
         check_count(99_999_999_999, "episode", 0)
+
+
+def test_the_cleaner_fields_of_env_config_are_env_params_own():
+    hints = get_type_hints(EnvConfig, include_extras=True)
+    params = get_type_hints(EnvParams, include_extras=True)
+    for name in ("min_chargers", "max_chargers"):
+        assert hints[name] == params[name]
+        assert getattr(EnvConfig(), name) == getattr(EnvParams(), name)
+    assert get_args(get_args(hints["max_steps"])[0]) == get_args(params["max_steps"])
+
+
+def test_choices_are_read_from_the_literal():
+    assert PRESETS == ("paper", "quick", "smoke")
+    with pytest.raises(ConfigError, match="preset: unknown 'huge', choose one of paper, quick"):
+        Config.preset_named("huge")
 
 
 def test_presets_are_valid_and_differ():
@@ -110,8 +201,7 @@ def test_presets_are_valid_and_differ():
     assert quick.network.padding == "VALID" and quick.network.border == 1  # sees its energy
     assert quick.train.total_steps < paper.train.total_steps
     assert smoke.train.total_steps < quick.train.total_steps
-    with pytest.raises(ConfigError, match="preset"):
-        Config.preset_named("huge")
+    assert [Config.preset_named(name) for name in PRESETS] == [paper, quick, smoke]
 
 
 def test_config_round_trips_through_dict():
@@ -147,7 +237,7 @@ def test_check_priorities():
     # Finite as a Python float, 1e39 is inf in float32 (inf * 0 = NaN in q_sigma).
     assert check_priorities([1e30, 0, 0]) == (1e30, 0.0, 0.0)
     with pytest.raises(
-        ConfigError, match=r"must be at most 1e\+30 \(q_sigma is summed in float32\)"
+        ConfigError, match=r"must be at most 1e\+30 \(q_sigma is summed in float32\), got 1e\+39"
     ):
         check_priorities([1e39, 0, 0])
 
@@ -161,9 +251,11 @@ def test_modules_are_frozen_or_loaded_only_with_separate_trunks():
 
 
 def test_module_fields_round_trip():
-    train = dataclasses.replace(TrainConfig(), frozen=("ca", "fc"), init_modules=("ca=runs/a",))
+    train = dataclasses.replace(TrainConfig(), frozen=("ca", "fc"), init_modules={"ca": "runs/a"})
     config = Config(train=train, network=NetworkConfig(mlp=(32, 16)))
     assert Config.from_dict(json.loads(config.to_json())) == config
+    assert json.loads(config.to_json())["train"]["init_modules"] == ["ca=runs/a"]  # as on the CLI
+    assert hash(config) == hash(config.replace(train=dataclasses.replace(train, init_modules={})))
 
 
 def test_a_format_1_config_is_migrated_to_what_its_run_trained_with():
@@ -171,7 +263,7 @@ def test_a_format_1_config_is_migrated_to_what_its_run_trained_with():
     assert old.pop("version") == 2
     for name in ("grad_clip", "decision_value_losses", "seed_layout", "frozen", "init_modules"):
         del old["train"][name]
-    old["eval"]["seed"] = -1  # a negative int32 was taken: JAX made its key from 2**32 - 1
+    old["eval"]["seed"] = -1  # JAX made its key from 2**32 - 1
     loaded = Config.from_dict(json.loads(json.dumps(old)))
     train = loaded.train
     assert (train.grad_clip, train.decision_value_losses, train.seed_layout) == (
@@ -179,7 +271,7 @@ def test_a_format_1_config_is_migrated_to_what_its_run_trained_with():
         "always",
         "vmap",
     )
-    assert train.frozen == () and train.init_modules == ()
+    assert train.frozen == () and train.init_modules == {}
     np.testing.assert_array_equal(
         jax.random.key_data(jax.random.key(-1)),
         jax.random.key_data(jax.random.key(loaded.eval.seed)),

@@ -9,13 +9,21 @@ import json
 import os
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
 import tyro
 
-from modqn.config import Config, ConfigError, check_priorities, parse_module_sources
+from modqn.config import (
+    Config,
+    ConfigError,
+    DecisionValueLosses,
+    Padding,
+    Preset,
+    check_priorities,
+    module_sources_arg,
+)
 
 COMMANDS = {
     "train": "train MODQN-DV or MODQN and write a run folder",
@@ -40,11 +48,6 @@ def parse_priorities(text: str | tuple[str, ...] | None) -> tuple[float, ...] | 
     except ValueError as error:
         raise ConfigError(f"--priorities: not a list of numbers: {text!r}") from error
     return check_priorities(values, "--priorities")
-
-
-def parse_swaps(items: tuple[str, ...]) -> dict[str, Path]:
-    """('fc=runs/other', ...) -> {'fc': Path('runs/other')}."""
-    return {k: Path(v) for k, v in parse_module_sources(items, "--swap").items()}
 
 
 @dataclass
@@ -92,7 +95,9 @@ class EvaluateArgs:
     """Episodes per model and priority set (default: the run's eval.episodes)."""
     which: Literal["best", "last"] = "best"
     """Evaluate the best (model selection) or the last checkpoint."""
-    swap: tuple[str, ...] = ()
+    swap: Annotated[dict[str, Path], module_sources_arg(Path, "--swap")] = field(
+        default_factory=dict
+    )
     """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's module (1 seed: for all)."""
     random: bool = False
     """Also play a uniformly random policy on the same layouts, and count the models beating it."""
@@ -107,7 +112,7 @@ class EvaluateArgs:
 class ReproduceArgs:
     """Train both variants over seeds, evaluate under the paper's ten priority sets, report."""
 
-    preset: Literal["paper", "quick", "smoke"] = "quick"
+    preset: Preset = "quick"
     """quick: a 2-core CPU run; paper: the full protocol."""
     seeds: int = 6
     """Seeds per variant."""
@@ -119,7 +124,7 @@ class ReproduceArgs:
     """Show progress bars."""
     parallel: Literal["auto", "on", "off"] = "auto"
     """Train the variants side by side, a pinned process each (auto: CPU, 2+ cores, 20k+ steps)."""
-    decision_value_losses: Literal["variant", "always"] = "variant"
+    decision_value_losses: DecisionValueLosses = "variant"
     """variant: MODQN learns no decision values (the paper); always: MODQN's learn as MODQN-DV's."""
 
 
@@ -159,7 +164,7 @@ class BenchArgs:
     """env: environment steps per second; train: update, acting and whole-loop speed."""
     json: bool = False
     """Print one JSON object."""
-    padding: Literal["SAME", "VALID"] = "VALID"
+    padding: Padding = "VALID"
     """Network padding for `bench train`."""
     border: int = 0
     """Zero pixels around the view for `bench train` (the quick preset: VALID with 1)."""
@@ -240,7 +245,7 @@ def _evaluate(argv: list[str]) -> None:
         episodes=args.episodes,
         json=args.json,
         which=args.which,
-        swaps=parse_swaps(args.swap),
+        swaps=args.swap,
         random=args.random,
         plot=args.plot,
     )

@@ -296,7 +296,7 @@ def test_parameter_overrides():
         ({"energy_step": float("nan")}, "energy_step: must be finite"),
         ({"turn": float("inf")}, "turn: must be finite"),
         ({"speed": -1.0}, "speed: must be non-negative"),
-        ({"charge_rate": 2.0}, "charge_rate: must be in"),
+        ({"charge_rate": 2.0}, r"charge_rate: must lie in \[0, 1\], got 2.0"),
         ({"free_point_half": 100.0}, "free_point_half"),  # the agent would start outside
     ],
 )

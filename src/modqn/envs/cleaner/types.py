@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import numbers
+from typing import Annotated
 
+import annotated_types as at
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from modqn.constraints import (
+    Count,
+    FiniteFloat,
+    Index,
+    NonNegativeFloat,
+    Probability,
+    check_fields,
+    require,
+)
 from modqn.envs.cleaner.constants import (
     AGENT_RADIUS,
     FLOOR_HALF,
@@ -18,41 +26,49 @@ from modqn.envs.cleaner.constants import (
     WALL_THICKNESS,
 )
 
+ObstacleCount = Annotated[int, at.Interval(ge=0, le=MAX_OBSTACLES)]
+"""Obstacles of a layout: a larger count than its slots would pile its probability onto the
+largest count."""
+ChargerCount = Annotated[int, at.Interval(ge=0, le=MAX_CHARGERS)]
+"""Chargers of a layout (MAX_CHARGERS slots)."""
+
 
 @struct.dataclass
 class EnvParams:
-    """Rules of Cleaner; defaults follow docs/cleaner.md (the reference where the paper differs)."""
+    """Rules of Cleaner; defaults follow docs/cleaner.md (the reference where the paper differs).
+    Each field's type bounds it (`check_rules`)."""
 
-    max_steps: int = 2000
+    max_steps: Count = 2000
     """Episode truncation length."""
-    speed: float = 0.1
+    speed: NonNegativeFloat = 0.1
     """Forward motion per step (2.0 units/s over a 1/20 s physics step)."""
-    turn: float = 0.25
+    turn: FiniteFloat = 0.25
     """Heading change of actions 0 (clockwise) and 2 (counter-clockwise), in radians."""
-    friction: float = 0.2
+    friction: NonNegativeFloat = 0.2
     """Coulomb friction coefficient when sliding along a wall or obstacle."""
-    energy_start: float = 1.0
+    energy_start: Annotated[float, at.Interval(gt=0, le=1)] = 1.0
     """Energy at the start of an episode, in (0, 1]; charging fills up to 1 whatever it is."""
-    energy_step: float = 0.001
+    energy_step: NonNegativeFloat = 0.001
     """Energy spent every step."""
-    charge_rate: float = 0.1
+    charge_rate: Probability = 0.1
     """Fraction of the missing energy (1 - E) recovered per step on a charger."""
-    low_energy: float = 0.1
+    low_energy: Probability = 0.1
     """The recharging reward is -1 on every step with energy at or below this."""
-    min_obstacles: int = 1
-    max_obstacles: int = 5
-    """Obstacle count drawn uniformly from [min_obstacles, max_obstacles] (<= MAX_OBSTACLES)."""
-    min_chargers: int = 1
-    max_chargers: int = 2
-    """Charger count range: the reference's 1..2 (paper text: 1..3; at most MAX_CHARGERS)."""
-    obstacle_centre_max: int = 6
+    min_obstacles: ObstacleCount = 1
+    max_obstacles: ObstacleCount = 5
+    """Obstacle count drawn uniformly from [min_obstacles, max_obstacles]."""
+    min_chargers: ChargerCount = 1
+    max_chargers: ChargerCount = 2
+    """Charger count range: the reference's 1..2 (paper text: 1..3)."""
+    obstacle_centre_max: Index = 6
     """Obstacle and charger centres are integers in [-obstacle_centre_max, obstacle_centre_max]."""
-    obstacle_half_min: int = 1
-    obstacle_half_max: int = 4
-    charger_half_min: int = 1
-    charger_half_max: int = 2
-    free_point_half: float = 7.0
-    """Free points (start, dirt) are drawn from [-free_point_half, free_point_half]^2."""
+    obstacle_half_min: Index = 1
+    obstacle_half_max: Index = 4
+    charger_half_min: Index = 1
+    charger_half_max: Index = 2
+    free_point_half: Annotated[float, at.Interval(gt=0, le=FLOOR_HALF - AGENT_RADIUS)] = 7.0
+    """Free points (start, dirt) are drawn from [-free_point_half, free_point_half]^2: the
+    agent's disc inside the floor."""
 
 
 @struct.dataclass
@@ -91,34 +107,16 @@ def border_walls() -> jax.Array:
 
 
 def check_rules(params: EnvParams) -> None:
-    """Raise a ValueError naming the field if a rule is not one the world can use: a count
-    range that cannot be drawn as `EnvParams` says (layouts have MAX_OBSTACLES and
-    MAX_CHARGERS slots; a larger maximum would silently pile its excess probability onto the
-    largest count), a non-integer count, a non-finite number or one outside its range."""
-    for name, cap in (("obstacles", MAX_OBSTACLES), ("chargers", MAX_CHARGERS)):
-        low, high = getattr(params, f"min_{name}"), getattr(params, f"max_{name}")
-        if not 0 <= low <= high <= cap:
-            raise ValueError(
-                f"min_{name}/max_{name}: need 0 <= min <= max <= {cap}, got {low}..{high}"
-            )
-    if params.max_steps <= 0:
-        raise ValueError(f"max_steps: must be positive, got {params.max_steps}")
-    if not 0 < params.energy_start <= 1:
-        raise ValueError(f"energy_start: must be in (0, 1], got {params.energy_start}")
-    for f in dataclasses.fields(params):
-        value = getattr(params, f.name)
-        if f.type == "int" and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
-            raise ValueError(f"{f.name}: must be an integer, got {value!r}")
-        if f.type == "float" and not math.isfinite(value):
-            raise ValueError(f"{f.name}: must be finite, got {value!r}")
-    for name in ("speed", "friction", "energy_step"):
-        if getattr(params, name) < 0:
-            raise ValueError(f"{name}: must be non-negative, got {getattr(params, name)}")
-    for name in ("charge_rate", "low_energy"):
-        if not 0 <= getattr(params, name) <= 1:
-            raise ValueError(f"{name}: must be in [0, 1], got {getattr(params, name)}")
-    if not 0 < params.free_point_half <= FLOOR_HALF - AGENT_RADIUS:
-        raise ValueError(
-            f"free_point_half: must be in (0, {FLOOR_HALF - AGENT_RADIUS}] (the agent's disc "
-            f"inside the floor), got {params.free_point_half}"
-        )
+    """Raise a ValueError (a `ConfigError`) naming the field if a rule is not one the world can
+    use: a value outside the bounds its type declares, or a count range whose minimum exceeds
+    its maximum."""
+    check_fields(params)
+    for name in ("obstacles", "chargers"):
+        check_count_range(params, name)
+
+
+def check_count_range(rules, name: str, prefix: str = "") -> None:
+    """`rules.min_<name>` <= `rules.max_<name>` (of `EnvParams` or a config holding them), or a
+    ConfigError naming the pair."""
+    low, high = getattr(rules, f"min_{name}"), getattr(rules, f"max_{name}")
+    require(low <= high, f"{prefix}min_{name}/max_{name}", f"need min <= max, got {low}..{high}")
