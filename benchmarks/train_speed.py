@@ -1,12 +1,14 @@
 """Learner speed: one update per network layout, acting, vmapped seeds, the whole loop."""
 
 import argparse
+from typing import get_args
 
 from modqn.apps.bench.train_bench import run_train_bench
+from modqn.config import Padding
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--padding", choices=["SAME", "VALID"], default="VALID")
+    parser.add_argument("--padding", choices=get_args(Padding), default="VALID")
     parser.add_argument("--border", type=int, default=0, help="zero pixels around the view")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 4])
     parser.add_argument("--repeats", type=int, default=20, help="timed updates; the median counts")

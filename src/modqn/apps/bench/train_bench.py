@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
+from typing import get_args
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +25,7 @@ from modqn.agent.learner import init_learner, make_update
 from modqn.agent.networks import count_flops, count_update_flops, make_network
 from modqn.agent.replay import Transition
 from modqn.agent.scalarization import select_action
-from modqn.config import Config, NetworkConfig
+from modqn.config import Config, Conv, Layout, NetworkConfig
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.envs.cleaner.constants import NUM_OBJECTIVES, OBS_SIZE
 
@@ -346,8 +347,8 @@ def run_train_bench(
         return base.replace(network=dataclasses.replace(base.network, **changes))
 
     layouts = {}
-    for conv in ("flax", "im2col", "lax", "mixed"):
-        for layout in ("unrolled", "stacked", "fused"):
+    for conv in get_args(Conv)[1:]:  # each but "auto"
+        for layout in get_args(Layout)[1:]:
             layouts[f"{layout}/{conv}"] = _update_ms(
                 with_network(layout=layout, conv=conv), repeats
             )
