@@ -146,6 +146,24 @@ def test_bad_flag_fails_before_any_work(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["evaluate", "runs/x", "--swap", "fc"], "--swap: expected OBJECTIVE=RUN_DIR, got 'fc'"),
+        (
+            ["train", "--train.init-modules", "ca=a", "ca=b"],
+            "--train.init-modules: an objective is repeated",
+        ),
+        (["train", "--env.max-chargers", "4"], "env.max_chargers: must lie in [0, 3], got 4"),
+    ],
+)
+def test_flags_are_refused_by_the_parser_naming_them(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in " ".join(capsys.readouterr().err.replace("│", " ").split())
+
+
 def test_a_negative_seed_is_named_and_nothing_is_written(tmp_path, capsys):
     out = tmp_path / "bad"
     assert main(["train", "--preset", "smoke", "--out", str(out), "--seed", "-1"]) == 2

@@ -95,9 +95,7 @@ class EvaluateArgs:
     """Episodes per model and priority set (default: the run's eval.episodes)."""
     which: Literal["best", "last"] = "best"
     """Evaluate the best (model selection) or the last checkpoint."""
-    swap: Annotated[dict[str, Path], module_sources_arg(Path, "--swap")] = field(
-        default_factory=dict
-    )
+    swap: Annotated[dict[str, Path], module_sources_arg(Path)] = field(default_factory=dict)
     """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's module (1 seed: for all)."""
     random: bool = False
     """Also play a uniformly random policy on the same layouts, and count the models beating it."""

@@ -54,16 +54,21 @@ __all__ = [
 ]
 
 
-def module_sources_arg(path_type: type, field_name: str) -> PrimitiveConstructorSpec:
+def module_sources_arg(path_type: type) -> PrimitiveConstructorSpec:
     """tyro's parsing of `OBJECTIVE=RUN_DIR ...` into {objective: path_type(run folder)}, as
-    `parse_module_sources` reads them (errors name `field_name`): the syntax of `--swap` and
-    `--train.init-modules`."""
+    `parse_module_sources` reads them: the syntax of `--swap` and `--train.init-modules`
+    (tyro's error names the flag)."""
+
+    def from_items(items: list[str]) -> dict:
+        try:
+            return {k: path_type(v) for k, v in parse_module_sources(items, "flag").items()}
+        except ConfigError as error:
+            raise ValueError(str(error).removeprefix("flag: ")) from None
+
     return PrimitiveConstructorSpec(
         nargs="*",
         metavar="OBJECTIVE=RUN_DIR",
-        instance_from_str=lambda items: {
-            k: path_type(v) for k, v in parse_module_sources(items, field_name).items()
-        },
+        instance_from_str=from_items,
         is_instance=lambda value: isinstance(value, Mapping),
         str_from_instance=lambda sources: [f"{k}={v}" for k, v in sources.items()],
     )
@@ -192,7 +197,7 @@ class TrainConfig:
     """Priorities p_i used while training, one per objective (empty: all 1, as the paper)."""
     mu_scale: NonNegativeFloat = 0.01
     """Scale of the tie-breaking random vector mu in q_sigma."""
-    init_modules: Annotated[dict[str, str], module_sources_arg(str, "train.init_modules")] = field(
+    init_modules: Annotated[dict[str, str], module_sources_arg(str)] = field(
         default_factory=dict, hash=False
     )
     """OBJECTIVE=RUN_DIR: start that objective's module from another run's best checkpoint

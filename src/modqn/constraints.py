@@ -39,7 +39,7 @@ _BOUND_REASON = {
 }
 
 Finite = at.Predicate(math.isfinite)
-"""Not NaN and not infinite (the bounds below already refuse NaN)."""
+"""Neither NaN nor infinite (a bound alone refuses NaN, whose comparisons are false, not inf)."""
 
 Count = Annotated[int, at.Gt(0), at.Le(INT32_MAX)]
 """A positive int32: steps, periods, sizes, episodes."""
