@@ -40,16 +40,29 @@ from modqn.envs.cleaner.types import ChargerCount, EnvParams, check_count_range
 __all__ = [
     "INT32_MAX",
     "MAX_PRIORITY",
+    "PRESETS",
     "SEED_LIMIT",
     "Config",
     "ConfigError",
+    "Conv",
+    "DecisionValueLosses",
     "EnvConfig",
     "EvalConfig",
+    "Exploration",
+    "GradClip",
+    "Layout",
     "NetworkConfig",
+    "Padding",
+    "Preset",
+    "SeedLayout",
     "TrainConfig",
+    "Trunk",
     "check_count",
     "check_objectives",
     "check_priorities",
+    "learns_decision_values",
+    "migrate",
+    "module_sources_arg",
     "parse_module_sources",
 ]
 
@@ -86,8 +99,6 @@ SeedLayout = Literal["auto", "vmap", "map"]
 Preset = Literal["paper", "quick", "smoke"]
 PRESETS: tuple[str, ...] = get_args(Preset)
 
-_CLEANER = EnvParams()
-
 
 @dataclass(frozen=True)
 class EnvConfig:
@@ -98,10 +109,10 @@ class EnvConfig:
     """Environment id: a JAX environment (cleaner-v0, corridor-v0, grid-v0, or
     package.module:factory) trains in the jitted loop, any Gymnasium id in the host loop."""
     max_steps: Count | None = None
-    """Episode truncation length (None: the environment's own; Cleaner's is 2000)."""
-    min_chargers: ChargerCount = _CLEANER.min_chargers
+    """Episode truncation length (None: the environment's own, Cleaner's EnvParams.max_steps)."""
+    min_chargers: ChargerCount = EnvParams.min_chargers
     """Cleaner: fewest chargers per layout."""
-    max_chargers: ChargerCount = _CLEANER.max_chargers
+    max_chargers: ChargerCount = EnvParams.max_chargers
     """Cleaner: most chargers per layout (the reference's 2; the paper's text says 3)."""
 
     def __post_init__(self) -> None:
@@ -198,7 +209,7 @@ class TrainConfig:
     mu_scale: NonNegativeFloat = 0.01
     """Scale of the tie-breaking random vector mu in q_sigma."""
     init_modules: Annotated[dict[str, str], module_sources_arg(str)] = field(
-        default_factory=dict, hash=False
+        default_factory=dict, hash=False  # a dict has no hash; equality still compares it
     )
     """OBJECTIVE=RUN_DIR: start that objective's module from another run's best checkpoint
     (in Python, {objective: run folder})."""
