@@ -209,7 +209,8 @@ class TrainConfig:
     mu_scale: NonNegativeFloat = 0.01
     """Scale of the tie-breaking random vector mu in q_sigma."""
     init_modules: Annotated[dict[str, str], module_sources_arg(str)] = field(
-        default_factory=dict, hash=False  # a dict has no hash; equality still compares it
+        default_factory=dict,
+        hash=False,  # a dict has no hash; equality still compares it
     )
     """OBJECTIVE=RUN_DIR: start that objective's module from another run's best checkpoint
     (in Python, {objective: run folder})."""
