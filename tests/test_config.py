@@ -74,9 +74,9 @@ def test_a_value_breaking_a_declared_constraint_names_the_field_and_the_value(se
     cls = SECTIONS[section]
     with pytest.raises(ConfigError) as error:
         cls(**{name: bad})
-    field = f"{section}.{name}[0]" if isinstance(bad, tuple) else f"{section}.{name}"
+    item = "[0]" if name == "mlp" else ""  # priorities are checked as one vector
     got = repr(bad[0] if isinstance(bad, tuple) else bad)
-    assert str(error.value).startswith(f"{field}: must ")
+    assert str(error.value).startswith(f"{section}.{name}{item}: must ")
     assert str(error.value).endswith(f", got {got}")
 
 
@@ -91,7 +91,7 @@ def test_a_value_breaking_a_declared_constraint_names_the_field_and_the_value(se
         (lambda: TrainConfig(reward_coupling=float("nan")), "train.reward_coupling: must be fin"),
         (lambda: TrainConfig(total_steps=0), "train.total_steps: must be positive, got 0"),
         (lambda: TrainConfig(learning_starts=-1), "train.learning_starts: must be non-negative"),
-        (lambda: TrainConfig(priorities=(1.0, -1.0, 1.0)), "train.priorities[1]: must be non-"),
+        (lambda: TrainConfig(priorities=(1.0, -1.0, 1.0)), "train.priorities: must be non-neg"),
         (
             lambda: TrainConfig(target_update_period=2**31),
             "train.target_update_period: must be at most 2147483647 (an int32 in the compiled "

@@ -21,6 +21,7 @@ from modqn.config import (
     DecisionValueLosses,
     Padding,
     Preset,
+    PrioritySets,
     check_priorities,
     module_sources_arg,
 )
@@ -87,7 +88,7 @@ class EvaluateArgs:
     priorities: tuple[str, ...] | None = None
     """One priority vector, e.g. 0.5 0.3 0.2 (or 0.5,0.3,0.2; a zero switches that module
     off)."""
-    priority_sets: Literal["default", "paper", "family"] = "default"
+    priority_sets: PrioritySets = "default"
     """Priority sets (unless --priorities is given): paper, the paper's ten for Cleaner; family,
     the simplex's centre, corners and pairwise mixes of the env's objectives; default, paper
     for Cleaner and family for any other environment."""

@@ -54,6 +54,7 @@ __all__ = [
     "NetworkConfig",
     "Padding",
     "Preset",
+    "PrioritySets",
     "SeedLayout",
     "TrainConfig",
     "Trunk",
@@ -97,6 +98,7 @@ GradClip = Literal["per_tensor", "global"]
 DecisionValueLosses = Literal["variant", "always"]
 SeedLayout = Literal["auto", "vmap", "map"]
 Preset = Literal["paper", "quick", "smoke"]
+PrioritySets = Literal["default", "paper", "family"]
 PRESETS: tuple[str, ...] = get_args(Preset)
 
 

@@ -195,7 +195,7 @@ def check_priorities(
             f"expected {len(objectives)} weights ({', '.join(objectives)}), got "
             f"{len(values)}: {values}",
         )
-    return check_value(tuple[Priority, ...], values, field_name)
+    return tuple(check_value(Priority, p, field_name) for p in values)
 
 
 def check_objectives(

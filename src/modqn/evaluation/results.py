@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from modqn.config import ConfigError, check_count, check_priorities
+from modqn.config import ConfigError, PrioritySets, check_count, check_priorities
+from modqn.constraints import check_value
 from modqn.envs import EnvSpec, is_jax_env
 from modqn.evaluation.paper_results import PAPER_OBJECTIVES, PAPER_PRIORITY_SETS
 from modqn.evaluation.rollouts import EvalResult, evaluate, evaluate_gym
@@ -44,6 +45,7 @@ def resolve_priority_sets(priorities=None, priority_sets="default", spec=None) -
     if priority_sets is None:
         priority_sets = "default"
     if isinstance(priority_sets, str):
+        check_value(PrioritySets, priority_sets, "priority_sets")
         paper_env = objectives is None or objectives == PAPER_OBJECTIVES
         if priority_sets == "default":
             priority_sets = "paper" if paper_env else "family"
@@ -58,9 +60,6 @@ def resolve_priority_sets(priorities=None, priority_sets="default", spec=None) -
             if objectives is None:
                 raise ConfigError("priority_sets: 'family' needs the environment's spec")
             return priority_family(len(objectives))
-        raise ConfigError(
-            f"priority_sets: unknown {priority_sets!r}, expected default, paper or family"
-        )
     return np.array(
         [
             check_priorities(p, f"priority_sets[{i}]", objectives)
