@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from modqn.config import (
-    INT32_MAX,
     PRESETS,
     Config,
     ConfigError,
@@ -22,6 +21,7 @@ from modqn.config import (
     check_count,
     check_priorities,
 )
+from modqn.constraints import INT32_MAX
 from modqn.envs.cleaner import EnvParams
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.evaluation.paper_results import PAPER_PRIORITY_SETS

@@ -16,8 +16,6 @@ import annotated_types as at
 from tyro.constructors import PrimitiveConstructorSpec
 
 from modqn.constraints import (
-    INT32_MAX,
-    MAX_PRIORITY,
     SEED_LIMIT,
     ConfigError,
     Count,
@@ -28,44 +26,14 @@ from modqn.constraints import (
     Priority,
     Probability,
     Seed,
-    check_count,
     check_fields,
     check_objectives,
     check_priorities,
     parse_module_sources,
     require,
 )
+from modqn.constraints import check_count as check_count  # re-exported: callers import it here
 from modqn.envs.cleaner.types import ChargerCount, EnvParams, check_count_range
-
-__all__ = [
-    "INT32_MAX",
-    "MAX_PRIORITY",
-    "PRESETS",
-    "SEED_LIMIT",
-    "Config",
-    "ConfigError",
-    "Conv",
-    "DecisionValueLosses",
-    "EnvConfig",
-    "EvalConfig",
-    "Exploration",
-    "GradClip",
-    "Layout",
-    "NetworkConfig",
-    "Padding",
-    "Preset",
-    "PrioritySets",
-    "SeedLayout",
-    "TrainConfig",
-    "Trunk",
-    "check_count",
-    "check_objectives",
-    "check_priorities",
-    "learns_decision_values",
-    "migrate",
-    "module_sources_arg",
-    "parse_module_sources",
-]
 
 
 def module_sources_arg(path_type: type) -> PrimitiveConstructorSpec:
