@@ -31,7 +31,7 @@ def test_priority_sets_are_the_papers_one_vector_or_a_list():
 
 
 def test_bad_priority_sets_are_named():
-    unknown = "priority_sets: must be default, paper or family, got 'papers'"
+    unknown = "priority_sets: unknown 'papers', expected default, paper or family"
     with pytest.raises(ConfigError, match=unknown):
         resolve_priority_sets(priority_sets="papers")
     with pytest.raises(ConfigError, match=r"priority_sets\[1\]: must be non-negative"):

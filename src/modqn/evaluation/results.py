@@ -6,11 +6,11 @@ import itertools
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 
 from modqn.config import ConfigError, PrioritySets, check_count, check_priorities
-from modqn.constraints import check_value
 from modqn.envs import EnvSpec, is_jax_env
 from modqn.evaluation.paper_results import PAPER_OBJECTIVES, PAPER_PRIORITY_SETS
 from modqn.evaluation.rollouts import EvalResult, evaluate, evaluate_gym
@@ -45,7 +45,12 @@ def resolve_priority_sets(priorities=None, priority_sets="default", spec=None) -
     if priority_sets is None:
         priority_sets = "default"
     if isinstance(priority_sets, str):
-        check_value(PrioritySets, priority_sets, "priority_sets")
+        names = get_args(PrioritySets)
+        if priority_sets not in names:
+            raise ConfigError(
+                f"priority_sets: unknown {priority_sets!r}, expected {', '.join(names[:-1])} "
+                f"or {names[-1]}"
+            )
         paper_env = objectives is None or objectives == PAPER_OBJECTIVES
         if priority_sets == "default":
             priority_sets = "paper" if paper_env else "family"
