@@ -9,13 +9,22 @@ import json
 import os
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
 import tyro
 
-from modqn.config import Config, ConfigError, check_priorities, parse_module_sources
+from modqn.config import (
+    Config,
+    ConfigError,
+    DecisionValueLosses,
+    Padding,
+    Preset,
+    PrioritySets,
+    check_priorities,
+    module_sources_arg,
+)
 
 COMMANDS = {
     "train": "train MODQN-DV or MODQN and write a run folder",
@@ -40,11 +49,6 @@ def parse_priorities(text: str | tuple[str, ...] | None) -> tuple[float, ...] | 
     except ValueError as error:
         raise ConfigError(f"--priorities: not a list of numbers: {text!r}") from error
     return check_priorities(values, "--priorities")
-
-
-def parse_swaps(items: tuple[str, ...]) -> dict[str, Path]:
-    """('fc=runs/other', ...) -> {'fc': Path('runs/other')}."""
-    return {k: Path(v) for k, v in parse_module_sources(items, "--swap").items()}
 
 
 @dataclass
@@ -84,7 +88,7 @@ class EvaluateArgs:
     priorities: tuple[str, ...] | None = None
     """One priority vector, e.g. 0.5 0.3 0.2 (or 0.5,0.3,0.2; a zero switches that module
     off)."""
-    priority_sets: Literal["default", "paper", "family"] = "default"
+    priority_sets: PrioritySets = "default"
     """Priority sets (unless --priorities is given): paper, the paper's ten for Cleaner; family,
     the simplex's centre, corners and pairwise mixes of the env's objectives; default, paper
     for Cleaner and family for any other environment."""
@@ -92,7 +96,7 @@ class EvaluateArgs:
     """Episodes per model and priority set (default: the run's eval.episodes)."""
     which: Literal["best", "last"] = "best"
     """Evaluate the best (model selection) or the last checkpoint."""
-    swap: tuple[str, ...] = ()
+    swap: Annotated[dict[str, Path], module_sources_arg(Path)] = field(default_factory=dict)
     """Module swaps OBJECTIVE=RUN_DIR, e.g. fc=runs/other: that run's module (1 seed: for all)."""
     random: bool = False
     """Also play a uniformly random policy on the same layouts, and count the models beating it."""
@@ -107,7 +111,7 @@ class EvaluateArgs:
 class ReproduceArgs:
     """Train both variants over seeds, evaluate under the paper's ten priority sets, report."""
 
-    preset: Literal["paper", "quick", "smoke"] = "quick"
+    preset: Preset = "quick"
     """quick: a 2-core CPU run; paper: the full protocol."""
     seeds: int = 6
     """Seeds per variant."""
@@ -122,7 +126,7 @@ class ReproduceArgs:
     2+ cores, 20k+ steps); otherwise both as one program over the local devices."""
     steps: int | None = None
     """Environment steps per run in place of the preset's: a shorter first try (more resumes)."""
-    decision_value_losses: Literal["variant", "always"] = "variant"
+    decision_value_losses: DecisionValueLosses = "variant"
     """variant: MODQN learns no decision values (the paper); always: MODQN's learn as MODQN-DV's."""
 
 
@@ -162,7 +166,7 @@ class BenchArgs:
     """env: environment steps per second; train: update, acting and whole-loop speed."""
     json: bool = False
     """Print one JSON object."""
-    padding: Literal["SAME", "VALID"] = "VALID"
+    padding: Padding = "VALID"
     """Network padding for `bench train`."""
     border: int = 0
     """Zero pixels around the view for `bench train` (the quick preset: VALID with 1)."""
@@ -243,7 +247,7 @@ def _evaluate(argv: list[str]) -> None:
         episodes=args.episodes,
         json=args.json,
         which=args.which,
-        swaps=parse_swaps(args.swap),
+        swaps=args.swap,
         random=args.random,
         plot=args.plot,
     )
