@@ -1,16 +1,18 @@
-"""The reproduction's two variants on CPU: one program sharded over forced host devices against
-one process per core (docs/performance.md, "Variants and seeds over devices").
+"""Training members on a CPU's cores: one program sharded over one CPU device per core, against
+one process pinned to each core (docs/performance.md, "Variants and seeds over devices").
 
-python benchmarks/sharded_vs_processes.py [--seeds 1] [--chunks 4] [--rounds 2]
-    Trains MODQN-DV and MODQN of the quick preset, `--seeds` seeds each, for `--chunks` chunks,
-    three ways, interleaved in each round: `processes` (two processes, each pinned to half of
-    the cores, as `modqn reproduce --parallel on` trains them), `sharded` (one process, one
-    program, `--xla_force_host_platform_device_count` set to the core count, the members laid
-    over those devices) and `sharded-1core-flags` (the same, with the flags of a process on one
-    core, `ONE_CORE_XLA_FLAGS`). The whole loop's rate is read from the run folders: the times
-    at which each run's run.json says a chunk is saved, from the end of the first chunk (which
-    holds the compilation) to the end of the last. Prints environment steps per second, all
-    members together, per way and round, and the median ratio sharded / processes.
+python benchmarks/sharded_vs_processes.py [--seeds 1] [--chunks 4] [--rounds 3]
+    MODQN-DV and MODQN of the quick preset, `--seeds` seeds each, `--chunks` chunks, two ways,
+    interleaved (the order swapped every round): `processes`, as `modqn reproduce` trains them
+    on CPU (one variant in each of two processes pinned to one half of the cores each, with the
+    one-core flags on one core), and `sharded` (one process with one CPU device per core,
+    `--xla_force_host_platform_device_count`, both variants' members over them, `train_runs`,
+    as `--parallel off` trains them on such a process). Then one seed of one variant alone,
+    `one device` against `devices`: whether the forced devices cost a single member anything.
+    The whole loop's rate is read from the run folders: the times at which each run.json says
+    a chunk is saved, from the end of the first chunk (which holds the compilation) to the end
+    of the last. Prints environment steps per second, all members together, per way and round,
+    and the median ratios.
 """
 
 from __future__ import annotations
@@ -27,73 +29,81 @@ from pathlib import Path
 
 import numpy as np
 
-CHILD = """
-import dataclasses, sys
-from pathlib import Path
-from modqn.config import Config
-out, seeds, chunks, way = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
-config = Config.quick()
-config = config.replace(train=dataclasses.replace(
-    config.train, total_steps=chunks * config.train.chunk_steps))
-if way == "processes":
-    from modqn.apps.reproduce import train_variants
-    train_variants(config, seeds, out, progress=False, parallel="on")
-else:
+HERE = Path(__file__).parent
+DEVICE_COUNT = "--xla_force_host_platform_device_count"
+
+
+def _jobs(out: Path, seeds: int, chunks: int, variants=("dv", "nodv")) -> list:
+    import dataclasses
+
     from modqn.apps.reproduce import variant_config
-    from modqn.host.runner import Job, train_runs
-    train_runs([Job(v, variant_config(config, v), out / v, seeds) for v in ("dv", "nodv")],
-               progress=False)
-"""
+    from modqn.config import Config
+    from modqn.host.job import Job
+
+    config = Config.quick()
+    total = chunks * config.train.chunk_steps
+    config = config.replace(train=dataclasses.replace(config.train, total_steps=total))
+    return [Job(v, variant_config(config, v), out / v, seeds) for v in variants]
 
 
-def saved_at(out: Path, chunks: int, chunk_steps: int, proc: subprocess.Popen) -> list[float]:
-    """Poll both runs' run.json; returns when all members' steps reach each chunk's end."""
+def train_jobs(args: list[str]) -> None:
+    """A child's work: train the JSON jobs args as one program."""
+    from modqn.host.job import Job
+    from modqn.host.runner import train_runs
+
+    train_runs([Job.from_json(a) for a in args], progress=False)
+
+
+def _saved_at(outs: list[Path], chunks: int, chunk_steps: int, procs) -> list[float]:
+    """When every run in `outs` has saved chunk k, for each k (run.json's steps_done)."""
     reached: dict[int, float] = {}
-    while proc.poll() is None or len(reached) < chunks:
+    while len(reached) < chunks:
         done = []
-        for variant in ("dv", "nodv"):
+        for out in outs:
             try:
-                done.append(json.loads((out / variant / "run.json").read_text())["steps_done"])
+                done.append(json.loads((out / "run.json").read_text())["steps_done"])
             except (OSError, ValueError, KeyError):
                 done.append(0)
         now = time.perf_counter()
         for k in range(1, chunks + 1):
-            if min(done) >= k * chunk_steps and k not in reached:
-                reached[k] = now
-        if proc.poll() is not None:
-            break
+            if min(done) >= k * chunk_steps:
+                reached.setdefault(k, now)
+        if any(p.poll() not in (None, 0) for p in procs):
+            raise SystemExit("a training failed:\n" + "".join(p.stderr.read() for p in procs))
+        if all(p.poll() == 0 for p in procs) and len(reached) < chunks:
+            raise SystemExit("the trainings ended before every chunk was seen")
         time.sleep(0.05)
-    if proc.returncode:
-        raise SystemExit(f"the training failed:\n{proc.stderr.read()[-3000:]}")
     return [reached[k] for k in sorted(reached)]
 
 
-def run(way: str, seeds: int, chunks: int, chunk_steps: int) -> float:
-    env = dict(os.environ)
-    cores = len(os.sched_getaffinity(0))
-    flags = env.get("XLA_FLAGS", "")
-    if way.startswith("sharded"):
-        flags += f" --xla_force_host_platform_device_count={cores}"
-    if way == "sharded-1core-flags":
-        from modqn.host.parallel import ONE_CORE_XLA_FLAGS
+def run(way: str, seeds: int, chunks: int) -> float:
+    from modqn.host.parallel import core_groups, pinned_python
 
-        flags += " " + " ".join(ONE_CORE_XLA_FLAGS)
-    env["XLA_FLAGS"] = flags.strip()
+    cores = frozenset(os.sched_getaffinity(0))
     out = Path(tempfile.mkdtemp(prefix="sharded-bench-"))
+    alone = way in ("one device", "devices")
+    jobs = _jobs(out, 1 if alone else seeds, chunks, ("dv",) if alone else ("dv", "nodv"))
+    pipes = {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE, "text": True, "cwd": HERE}
     try:
-        mode = "processes" if way == "processes" else "sharded"
-        proc = subprocess.Popen(
-            [sys.executable, "-c", CHILD, str(out), str(seeds), str(chunks), mode],
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        times = saved_at(out, chunks, chunk_steps, proc)
-        proc.wait()
+        if way == "processes":
+            procs = [
+                pinned_python(group, "sharded_vs_processes", "train_jobs", [job.to_json()], **pipes)
+                for group, job in zip(core_groups(2, cores), jobs, strict=True)
+            ]
+        else:
+            count = 1 if way == "one device" else len(cores)
+            flags = f"{os.environ.get('XLA_FLAGS', '')} {DEVICE_COUNT}={count}"
+            env = dict(os.environ, XLA_FLAGS=flags.strip())
+            boot = "import sys, sharded_vs_processes as b; b.train_jobs(sys.argv[1:])"
+            args = [sys.executable, "-c", boot, *(job.to_json() for job in jobs)]
+            procs = [subprocess.Popen(args, env=env, **pipes)]
+        chunk_steps = jobs[0].config.train.chunk_steps
+        times = _saved_at([job.out for job in jobs], chunks, chunk_steps, procs)
+        for p in procs:
+            p.wait()
     finally:
         shutil.rmtree(out, ignore_errors=True)
-    members = 2 * seeds
+    members = len(jobs) * jobs[0].seeds
     return members * chunk_steps * (len(times) - 1) / (times[-1] - times[0])
 
 
@@ -101,28 +111,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--chunks", type=int, default=4)
-    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
-    from modqn.config import Config
-
-    chunk_steps = Config.quick().train.chunk_steps
-    ways = ("processes", "sharded", "sharded-1core-flags")
-    rates: dict[str, list[float]] = {w: [] for w in ways}
+    pairs = (("sharded", "processes"), ("devices", "one device"))
+    rates: dict[str, list[float]] = {w: [] for pair in pairs for w in pair}
     for r in range(args.rounds):
-        for way in ways if r % 2 == 0 else reversed(ways):
-            rate = run(way, args.seeds, args.chunks, chunk_steps)
-            rates[way].append(rate)
-            print(f"round {r + 1}: {way:20s} {rate:7.1f} env steps/s (all members)", flush=True)
+        for pair in pairs:
+            for way in pair if r % 2 == 0 else reversed(pair):
+                rate = run(way, args.seeds, args.chunks)
+                rates[way].append(rate)
+                print(f"round {r + 1}: {way:10s} {rate:7.1f} env steps/s", flush=True)
     summary = {w: round(float(np.median(v)), 1) for w, v in rates.items()}
     ratios = {
-        w: round(float(np.median(np.array(rates[w]) / np.array(rates["processes"]))), 3)
-        for w in ways[1:]
+        f"{a} / {b}": round(float(np.median(np.array(rates[a]) / np.array(rates[b]))), 3)
+        for a, b in pairs
     }
-    print(
-        json.dumps(
-            {"seeds": args.seeds, "median_env_steps_per_s": summary, "ratio_to_processes": ratios}
-        )
-    )
+    print(json.dumps({"seeds": args.seeds, "median_env_steps_per_s": summary, "ratios": ratios}))
 
 
 if __name__ == "__main__":
