@@ -1,6 +1,7 @@
 """Runs in pinned worker processes: the same numbers as in-process, pinning, failures, refusals."""
 
 import dataclasses
+import json
 import os
 import subprocess
 from pathlib import Path
@@ -113,7 +114,9 @@ def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, lau
     for job in jobs:
         here = train_run(job.config, tmp_path / "here" / job.name, seeds=2, progress=False)
         assert (job.out / "metrics.csv").read_text() == (here / "metrics.csv").read_text()
-        assert (job.out / "run.json").read_text() == (here / "run.json").read_text()
+        worker, mine = (json.loads((o / "run.json").read_text()) for o in (job.out, here))
+        assert worker.pop("timing")["members"] == mine.pop("timing")["members"] == 2
+        assert worker == mine  # all but the wall times
 
 
 def test_a_worker_on_one_core_gets_the_one_core_flags_and_the_same_numbers(monkeypatch):
@@ -159,8 +162,10 @@ def test_a_failing_worker_names_its_run_and_log_and_stops_the_others(
         Job("dv", _variant(True), tmp_path / "dv", seeds=2),
         Job("broken", _variant(False), tmp_path / "broken", seeds=2),
     ]
-    spec = Job.spec
-    monkeypatch.setattr(Job, "spec", lambda job: "{not json" if job.name == "broken" else spec(job))
+    to_json = Job.to_json
+    monkeypatch.setattr(
+        Job, "to_json", lambda job: "{not json" if job.name == "broken" else to_json(job)
+    )
     monkeypatch.setattr(parallel, "STOP_GRACE_S", 30.0)
     groups = [frozenset(os.sched_getaffinity(0))] * 2
     with pytest.raises(WorkerError) as error:
