@@ -78,13 +78,27 @@ the other waits. The first two compile different programs; the files after them 
 smoke preset load its program from the cache. Other files follow, in collection order."""
 
 
+SHARED_PROCESS = {
+    "tests/host/test_runner.py": "tests/host/run-folders",
+    "tests/host/test_reliability.py": "tests/host/run-folders",
+}
+"""Files that run in one test process, under one group name: they share session fixtures (the
+run folders of tests/host/conftest.py), built once in that process."""
+
+
 def pytest_collection_modifyitems(config, items):
     rank = {name: index for index, name in enumerate(COSTLIEST_FIRST)}
 
-    def cost_rank(item) -> int:
-        return rank.get(item.path.relative_to(config.rootpath).as_posix(), len(rank))
+    def file_of(item) -> str:
+        return item.path.relative_to(config.rootpath).as_posix()
 
-    items.sort(key=cost_rank)  # stable: each file's tests keep their order
+    items.sort(key=lambda item: rank.get(file_of(item), len(rank)))  # stable: files keep order
+    # `--dist loadgroup` (pyproject.toml) hands out one group at a time: a file, or the files
+    # of SHARED_PROCESS together.
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            name = file_of(item)
+            item.add_marker(pytest.mark.xdist_group(SHARED_PROCESS.get(name, name)))
 
 
 CACHE = "MODQN_TEST_XLA_CACHE"

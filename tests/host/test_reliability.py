@@ -2,7 +2,6 @@
 metrics rewrite, a full disk, undecodable files, signals, a Ctrl-C before run.json, an edited
 config. Each test stands for one failure that a probe of the run folders found."""
 
-import dataclasses
 import errno
 import json
 import os
@@ -20,24 +19,9 @@ from modqn.host.checkpoint import load_run
 from modqn.host.metrics import read_metrics
 from modqn.host.runner import train_run
 
-# The smoke preset with 2 seeds, as tests/host/test_runner.py: one compiled program per session.
+# The smoke preset with 2 seeds of the shared runs `full_run` and `part_run`
+# (tests/host/conftest.py), which tests copy before changing them.
 CONFIG = Config.smoke()
-
-
-def _with_steps(total: int) -> Config:
-    return CONFIG.replace(train=dataclasses.replace(CONFIG.train, total_steps=total))
-
-
-@pytest.fixture(scope="module")
-def full_run(tmp_path_factory) -> Path:
-    return train_run(CONFIG, tmp_path_factory.mktemp("runs") / "full", seeds=2, progress=False)
-
-
-@pytest.fixture(scope="module")
-def part_run(tmp_path_factory) -> Path:
-    """A 200-step run of the full run's settings; tests copy it before changing it."""
-    out = tmp_path_factory.mktemp("runs") / "part"
-    return train_run(_with_steps(200), out, seeds=2, progress=False)
 
 
 def _copy(run: Path, tmp_path: Path, name: str = "copy") -> Path:
@@ -132,9 +116,10 @@ def _error_line(err: str) -> str:
     return lines[0]
 
 
-def test_a_full_disk_is_one_line_and_the_run_can_go_on(full_run, tmp_path, monkeypatch, capsys):
+def test_a_full_disk_is_one_line_and_the_run_can_go_on(part_run, tmp_path, monkeypatch, capsys):
     """Failure 4: a full disk during a save gave Orbax's tracebacks and left run.json
-    `running`; at the start, a raw OSError and a half-made folder that every rerun refused."""
+    `running`; at the start, a raw OSError and a half-made folder that every rerun refused.
+    The runs here train `part_run`'s 200 steps."""
     import orbax.checkpoint as ocp
 
     import modqn.host.checkpoint as checkpoint
@@ -146,17 +131,18 @@ def test_a_full_disk_is_one_line_and_the_run_can_go_on(full_run, tmp_path, monke
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.directory / "200"))
         return save(self, step, *args, **kwargs)
 
+    train = [*TRAIN_SMOKE, "--train.total-steps", "200"]
     run = tmp_path / "full_disk"
     with monkeypatch.context() as patch:
         patch.setattr(ocp.CheckpointManager, "save", full)
-        assert main([*TRAIN_SMOKE, "--out", str(run)]) == 2
+        assert main([*train, "--out", str(run)]) == 2
     line = _error_line(capsys.readouterr().err)
     assert "No space left on device" in line and str(run) in line
     info = _run_info(run)
     assert info["status"] == "failed" and "No space left" in info["error"]
     assert info["steps_done"] == 100
     assert main(["train", "--resume", str(run), "--no-progress"]) == 0  # space freed
-    _assert_same_run(run, full_run)
+    _assert_same_run(run, part_run)
 
     write = checkpoint.write_json_atomic
 
@@ -167,12 +153,12 @@ def test_a_full_disk_is_one_line_and_the_run_can_go_on(full_run, tmp_path, monke
     for again in ([], ["--force"]):
         with monkeypatch.context() as patch:
             patch.setattr(checkpoint, "write_json_atomic", nothing_written)
-            assert main([*TRAIN_SMOKE, "--out", str(start), *again]) == 2
+            assert main([*train, "--out", str(start), *again]) == 2
         line = _error_line(capsys.readouterr().err)
         assert "No space left on device" in line and str(start) in line
     assert checkpoint.write_json_atomic is write
-    assert main([*TRAIN_SMOKE, "--out", str(start)]) == 0, capsys.readouterr().err
-    _assert_same_run(start, full_run)
+    assert main([*train, "--out", str(start)]) == 0, capsys.readouterr().err
+    _assert_same_run(start, part_run)
 
 
 def test_undecodable_run_files_are_named_in_one_line(part_run, tmp_path, capsys):
@@ -307,19 +293,21 @@ def test_ctrl_c_before_run_json_does_not_advise_resume(tmp_path, monkeypatch, ca
 
 
 def test_an_edited_config_is_named_and_taken_only_when_accepted(part_run, tmp_path, capsys):
-    """A valid edit of the run's config.json (its learning rate) was taken silently."""
+    """A valid edit of the run's config.json was taken silently. The edit here, the
+    model-selection window, is one the compiled training program does not read: the resume
+    that takes it runs the program the run was trained with."""
     from modqn.host.run_folder import config_checksum
 
     run = _copy(part_run, tmp_path)
     config = json.loads((run / "config.json").read_text())
-    rate = config["train"]["learning_rate"]
-    config["train"]["learning_rate"] = rate * 2
+    window = config["train"]["best_window"]
+    config["train"]["best_window"] = window + 2
     (run / "config.json").write_text(json.dumps(config))
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
     resume = ["train", "--resume", str(run), "--no-progress"]
     assert main(resume) == 2
     line = _error_line(capsys.readouterr().err)
-    assert f"train.learning_rate (the run: {rate!r}, now: {rate * 2!r})" in line
+    assert f"train.best_window (the run: {window!r}, now: {window + 2!r})" in line
     assert "config.json was edited" in line and "--accept-config-changes" in line
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
     # A change of the training state's shapes cannot be taken, even when accepted.
@@ -327,7 +315,7 @@ def test_an_edited_config_is_named_and_taken_only_when_accepted(part_run, tmp_pa
     assert "change the shapes of the training state" in _error_line(capsys.readouterr().err)
     assert main([*resume, "--accept-config-changes"]) == 0
     info = _run_info(run)
-    assert info["status"] == "complete" and info["config"]["train"]["learning_rate"] == rate * 2
+    assert info["status"] == "complete" and info["config"]["train"]["best_window"] == window + 2
     assert info["config_sha256"] == config_checksum(Config.from_dict(config))
     assert main(resume) == 0  # taken: the run's config now
 

@@ -19,18 +19,14 @@ from modqn.host.checkpoint import RUN_FORMAT, RunError, RunWarning, load_run
 from modqn.host.metrics import read_metrics, select_best
 from modqn.host.runner import train_run
 
-# The smoke preset with 2 seeds: the same compiled training program as the CLI and
-# reproduction tests, compiled once per session (tests/conftest.py).
+# The smoke preset with 2 seeds of the shared runs `full_run` and `part_run`
+# (tests/host/conftest.py): the same compiled training program as the CLI and reproduction
+# tests, compiled once per session (tests/conftest.py).
 CONFIG = Config.smoke()
 
 
 def _with_steps(total: int) -> Config:
     return CONFIG.replace(train=dataclasses.replace(CONFIG.train, total_steps=total))
-
-
-@pytest.fixture(scope="module")
-def full_run(tmp_path_factory) -> Path:
-    return train_run(CONFIG, tmp_path_factory.mktemp("runs") / "full", seeds=2, progress=False)
 
 
 def _leaves(tree):
@@ -466,15 +462,13 @@ def test_a_frozen_module_without_decision_values_in_a_dv_agent_is_said(full_run,
     assert not caught
 
 
-def _part_run(tmp_path: Path) -> Path:
-    """A 200-step run of the full run's settings, as a resume would find it."""
-    part = tmp_path / "part"
-    train_run(_with_steps(200), part, seeds=2, progress=False)
-    return part
+def _part_run(part_run: Path, tmp_path: Path) -> Path:
+    """A copy of the 200-step run (tests/host/conftest.py), to change."""
+    return Path(shutil.copytree(part_run, tmp_path / "part"))
 
 
-def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, tmp_path):
-    part = _part_run(tmp_path)
+def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, part_run, tmp_path):
+    part = _part_run(part_run, tmp_path)
     text = (part / "metrics.csv").read_text()
     (part / "metrics.csv").write_text(text + "0,99,1")  # stopped while writing its step
     with pytest.warns(RunWarning, match=r"metrics\.csv: its last line \(\d+\) is cut short"):
@@ -482,8 +476,8 @@ def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, tmp_path):
     assert read_metrics(part / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
 
-def test_a_malformed_metrics_line_before_the_last_is_named(tmp_path):
-    part = _part_run(tmp_path)
+def test_a_malformed_metrics_line_before_the_last_is_named(part_run, tmp_path):
+    part = _part_run(part_run, tmp_path)
     lines = (part / "metrics.csv").read_text().splitlines()
     lines[2] = "0,2,oops"
     (part / "metrics.csv").write_text("\n".join(lines) + "\n")
@@ -494,8 +488,8 @@ def test_a_malformed_metrics_line_before_the_last_is_named(tmp_path):
     assert after == before  # nothing written
 
 
-def test_a_missing_metrics_file_is_said_on_resume(tmp_path):
-    part = _part_run(tmp_path)
+def test_a_missing_metrics_file_is_said_on_resume(part_run, tmp_path):
+    part = _part_run(part_run, tmp_path)
     (part / "metrics.csv").unlink()
     with pytest.warns(RunWarning, match=r"metrics\.csv is missing: .* from step 200 on"):
         train_run(CONFIG, part, seeds=2, resume=True, progress=False)

@@ -71,9 +71,9 @@ def is_jax_env(env_id: str) -> bool:
     return _factory(env_id) is not None
 
 
-def bind(env: Any, params: Any = None, env_id: str | None = None) -> BoundEnv:
+def bind(env: Any, params: Any = None, env_id: str | None = None, check: bool = True) -> BoundEnv:
     """A JAX environment object with its parameters (default its own) and spec, checked
-    against the protocol."""
+    against the protocol (its outputs traced by `check_outputs` unless `check` is false)."""
     for name in ("reset", "step", "spec", "default_params"):
         if not hasattr(env, name):
             raise EnvSpecError(
@@ -84,7 +84,8 @@ def bind(env: Any, params: Any = None, env_id: str | None = None) -> BoundEnv:
     spec = env.spec(params)
     if env_id is not None and spec.id != env_id:
         spec = EnvSpec(**{**spec.__dict__, "id": env_id})
-    check_outputs(env, params, spec)
+    if check:
+        check_outputs(env, params, spec)
     return BoundEnv(env, params, spec)
 
 
@@ -126,4 +127,19 @@ def make(env_config: Any) -> BoundEnv:
             f"{', '.join(registered())}); Gymnasium ids train through the host loop"
         )
     env, params = factory(env_config)
-    return bind(env, params, env_config.id)
+    key = (factory, env_config)
+    try:
+        checked = key in _CHECKED
+    except TypeError:  # an unhashable config: checked every time
+        checked, key = False, None
+    bound = bind(env, params, env_config.id, check=not checked)
+    if key is not None:
+        _CHECKED.add(key)
+    return bound
+
+
+_CHECKED: set = set()
+"""The (factory, env config) pairs whose environment passed `check_outputs`. A factory gives
+the same environment for the same config, so each pair is traced once per process: a run, its
+resumption and its evaluation make the same environment many times, and each check traces the
+whole reset and step."""
