@@ -41,6 +41,7 @@ def _batch(seed, batch=CONFIG.train.batch_size):
     )
 
 
+@functools.cache  # one update function, and so one trace and compile, per config
 def _setup(config=CONFIG):
     network = make_network(config.network, CLEANER_SPEC)
     state = jax.jit(functools.partial(init_learner, config, network))(jax.random.key(0))

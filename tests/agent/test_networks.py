@@ -26,6 +26,7 @@ def _obs(batch, seed=0):
     return jnp.asarray(rng.integers(0, 256, (batch, 50, 50, 1), dtype=np.uint8))
 
 
+@functools.cache  # one network, and so one compile of each program, per configuration
 def _network(
     padding="VALID", layout="unrolled", conv="im2col", trunk="separate", hidden=16, border=0
 ):
