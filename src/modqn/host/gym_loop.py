@@ -22,6 +22,7 @@ import numpy as np
 from modqn.agent.loop import StepMetrics, make_train
 from modqn.config import Config
 from modqn.envs import BoundEnv, EnvSpec, EnvSpecError, spec_from_gym
+from modqn.tree import committed
 
 
 def make_gym_env(env_id: str, max_steps: int | None = None) -> Any:
@@ -137,11 +138,15 @@ class HostTrainer:
             ]
         )
         zeros = jax.tree.map(jnp.zeros_like, (states.episode_return, states.episode_length))
-        return states.replace(
-            obs=jnp.asarray(obs),
-            episode_return=zeros[0],
-            episode_length=zeros[1],
-            episode_d_sum=jnp.zeros_like(states.episode_d_sum),
+        # Committed as the rest of the state is: else the chunk's first step, fed these fresh
+        # arrays, and its later steps, fed the step's own outputs, compile apart.
+        return committed(
+            states.replace(
+                obs=jnp.asarray(obs),
+                episode_return=zeros[0],
+                episode_length=zeros[1],
+                episode_d_sum=jnp.zeros_like(states.episode_d_sum),
+            )
         )
 
     def run_chunk(self, states, t0):
