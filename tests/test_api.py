@@ -54,7 +54,9 @@ def test_a_swap_from_another_environment_is_refused_by_name(corridor_run, tmp_pa
     assert load_run(grid).spec.num_actions == 4
     capsys.readouterr()
     assert main(["evaluate", str(grid), "--swap", f"tl={corridor_run}"]) == 2
-    assert "unknown objective 'tl'" in capsys.readouterr().err or True
+    err = capsys.readouterr().err  # tl is one of grid's objectives: the environments differ
+    assert f"--swap tl={corridor_run}: environment corridor-v0" in err
+    assert "does not match grid-v0" in err
     assert main(["evaluate", str(corridor_run), "--swap", f"left={grid}"]) == 2
     assert "does not match" in capsys.readouterr().err
 
