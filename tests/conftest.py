@@ -3,7 +3,7 @@
 The suite is mostly XLA compiling programs, and one test process kept 2 cores only 68% busy
 (docs/performance.md): it runs in one test process per core (pytest-xdist, at most
 `MAX_WORKERS`), each file in one process, so that a file's module fixtures are built once
-(`--dist loadfile`, pyproject.toml).
+(`--dist loadgroup`, pyproject.toml, with one group per file or per `SHARED_PROCESS` group).
 
 Many tests compile the same programs (the smoke preset's training chunk, evaluation, the
 environment's step), in one process or in several; XLA's persistent cache, one folder for the
@@ -63,6 +63,7 @@ COSTLIEST_FIRST = (
     "tests/envs/cleaner/test_cleaner.py",
     "tests/agent/test_loop.py",
     "tests/agent/test_learner.py",
+    "tests/host/test_gym_loop.py",
     "tests/host/test_parallel.py",
     "tests/apps/bench/test_env_bench.py",
     "tests/test_cli.py",
@@ -72,10 +73,12 @@ COSTLIEST_FIRST = (
     "tests/evaluation/test_evaluation.py",
 )
 """Files by their time in `pytest --durations=0`, costliest first: the test processes start
-on them (pyproject.toml: `--no-loadscope-reorder`, else pytest-xdist hands out the files with
+on them (pyproject.toml: `--no-loadscope-reorder`, else pytest-xdist hands out the groups with
 the most tests first), so that the session does not end with one process on a long file while
-the other waits. The first two compile different programs; the files after them that train the
-smoke preset load its program from the cache. Other files follow, in collection order."""
+the other waits. A file of `SHARED_PROCESS` goes with its group, whose place is its first
+file's: test_runner.py's group, test_reliability.py with it, is the costliest. The first two
+compile different programs; the files after them that train the smoke preset load its program
+from the cache. Other files follow, in collection order."""
 
 
 SHARED_PROCESS = {
