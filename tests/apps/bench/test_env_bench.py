@@ -14,8 +14,14 @@ ENV = Cleaner()
 PARAMS = ENV.default_params
 
 
+# 12 environments: the batch of tests/envs/cleaner/test_cleaner.py, whose vmapped reset and
+# step programs the reference rollout below loads from the session's cache, and 4 steps: the
+# rollout program that bench_batched loads.
+NUM_ENVS, STEPS = 12, 4
+
+
 def test_the_rollout_sums_every_observation_of_its_steps():
-    num_envs, steps = 3, 4
+    num_envs, steps = NUM_ENVS, STEPS
     checksum, dones = make_batched_rollout(ENV, PARAMS, num_envs, steps)(jax.random.key(5))
     # The same rollout step by step, with vmap(step_auto_reset) (the same numbers).
     key, reset_key, energy_key = jax.random.split(jax.random.key(5), 3)
@@ -39,9 +45,9 @@ def test_the_rollout_sums_every_observation_of_its_steps():
 
 
 def test_bench_batched_figures_are_consistent_and_stop_early():
-    result = bench_batched(num_envs=2, steps=5, repeats=3, max_seconds=0.0)
+    result = bench_batched(num_envs=NUM_ENVS, steps=STEPS, repeats=3, max_seconds=0.0)
     assert len(result["all_steps_per_s"]) == 1  # the time budget was spent after one run
-    assert result["steps_per_s"] == 2 * 5 / result["seconds"] > 0
+    assert result["steps_per_s"] == NUM_ENVS * STEPS / result["seconds"] > 0
     assert result["steps_per_s"] == max(result["all_steps_per_s"])
     assert result["compile_s"] > 0 and result["episodes_ended"] >= 0
 

@@ -74,7 +74,7 @@ def bench_batched(
     """
     env = Cleaner()
     rollout = make_batched_rollout(env, env.default_params, num_envs, steps)
-    key = jax.random.PRNGKey(seed)
+    key = jax.random.key(seed)
     t0 = time.perf_counter()
     jax.block_until_ready(rollout(key))  # compile and warm up
     compile_s = time.perf_counter() - t0
