@@ -11,7 +11,11 @@ from modqn.envs.cleaner.layout import inside_any, sample_free_points
 from modqn.envs.cleaner.types import border_walls
 
 _resets = jax.jit(jax.vmap(reset_state, in_axes=(0, None)))
+_reset = jax.jit(reset_state)
 FAR_DIRT = np.full((NUM_DIRT, 2), -6.5)
+SOME = 500
+"""The batch of the tests that need no statistics: one compiled program for all of them (the
+parameters are inputs of the program, not constants)."""
 
 
 def _many(n, params=None, seed=0):
@@ -56,7 +60,7 @@ def test_border_walls_are_the_spec_rectangles():
 
 
 def test_reset_start_and_dirt_are_free_points():
-    states = _many(500, seed=1)
+    states = _many(SOME, seed=1)
     points = jnp.concatenate([states.agent_pos[:, None], states.dirt], axis=1)
     inside = jax.vmap(inside_any)(points, states.solids, states.solid_mask)
     assert not np.any(inside)
@@ -67,22 +71,22 @@ def test_reset_start_and_dirt_are_free_points():
 
 
 def test_same_key_same_layout_and_different_keys_differ():
-    a = reset_state(jax.random.key(7), EnvParams())
-    b = reset_state(jax.random.key(7), EnvParams())
-    c = reset_state(jax.random.key(8), EnvParams())
+    a = _reset(jax.random.key(7), EnvParams())
+    b = _reset(jax.random.key(7), EnvParams())
+    c = _reset(jax.random.key(8), EnvParams())
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(x, y)
     assert not np.array_equal(a.dirt, c.dirt)
 
 
 def test_charger_count_range_is_a_parameter():
-    states = _many(300, EnvParams(min_chargers=3, max_chargers=3))
+    states = _many(SOME, EnvParams(min_chargers=3, max_chargers=3))
     assert np.all(np.asarray(states.charger_mask))
 
 
 def test_a_floor_covered_by_obstacles_does_not_hang():
     params = EnvParams(obstacle_centre_max=0, obstacle_half_min=8, obstacle_half_max=8)
-    states = _many(4, params)
+    states = _many(SOME, params)
     assert np.all(np.isfinite(np.asarray(states.dirt)))
 
 
