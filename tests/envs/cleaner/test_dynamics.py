@@ -164,10 +164,11 @@ def test_a_batch_mixing_open_floor_walls_and_overlaps_moves_each_as_alone():
     step_batch = jax.jit(jax.vmap(transition, in_axes=(0, 0, None, None)))
     together = step_batch(keys, batch, jnp.int32(1), PARAMS)[0].agent_pos
     np.testing.assert_array_equal(np.asarray(together), np.stack(alone))
-    # A batch where no environment needs either stage (both are skipped) is still exact.
-    open_floor = jax.tree.map(lambda leaf: leaf[:1], batch)
-    moved = step_batch(keys[:1], open_floor, jnp.int32(1), PARAMS)[0].agent_pos
-    np.testing.assert_array_equal(np.asarray(moved[0]), np.asarray(alone[0]))
+    # A batch where no environment needs either stage (both are skipped) is still exact; of
+    # the same size, it runs the same program.
+    open_floor = jax.tree.map(lambda leaf: jnp.stack([leaf[0]] * len(states)), batch)
+    moved = step_batch(keys, open_floor, jnp.int32(1), PARAMS)[0].agent_pos
+    np.testing.assert_array_equal(np.asarray(moved), np.stack([alone[0]] * len(states)))
 
 
 def test_collision_penalty_while_touching_and_not_one_step_late():
