@@ -38,6 +38,11 @@ def _assert_same_params(a, b):
         np.testing.assert_array_equal(x, y)
 
 
+def _part_run(part_run: Path, tmp_path: Path) -> Path:
+    """A copy of the 200-step run (tests/host/conftest.py), to change."""
+    return Path(shutil.copytree(part_run, tmp_path / "part"))
+
+
 def _checkpoint_steps(run):
     return sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
 
@@ -85,9 +90,10 @@ def _chunk_starts(monkeypatch) -> list[int]:
     return starts
 
 
-def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path, monkeypatch):
-    part = tmp_path / "part"
-    train_run(_with_steps(200), part, seeds=2, progress=False)
+def test_resume_gives_the_same_result_as_not_interrupting(
+    full_run, part_run, tmp_path, monkeypatch
+):
+    part = _part_run(part_run, tmp_path)  # the first 200 steps of full_run's settings
     starts = _chunk_starts(monkeypatch)
     train_run(CONFIG, part, seeds=2, resume=True, progress=False)
     assert starts == [200, 300]  # only the chunks the interrupted run had not trained
@@ -255,7 +261,7 @@ def test_load_run_errors_name_the_folder(tmp_path):
         (tmp_path / "run.json").write_text(json.dumps(info))
         with pytest.raises(RunError, match=r"run\.json: 'seeds' must be a non-empty list"):
             load_run(tmp_path)
-    train_run(CONFIG, tmp_path, seeds=2, force=True, progress=False)  # a damaged run is replaced
+    train_run(_with_steps(200), tmp_path, seeds=2, force=True, progress=False)  # replaced
     assert load_run(tmp_path, "last").seeds == (0, 1)
 
 
@@ -303,12 +309,13 @@ def test_fresh_and_resumed_runs_share_one_compiled_chunk(full_run, tmp_path):
 
 
 def test_the_variant_and_the_priorities_reach_the_training_state():
+    from modqn.agent.loop import seed_keys
     from modqn.host.runner import compiled_trainer
 
     for use_dv, priorities in ((True, (1.0, 1.0, 1.0)), (False, (0.2, 0.3, 0.5))):
         train = dataclasses.replace(CONFIG.train, decision_values=use_dv, priorities=priorities)
         init, _ = compiled_trainer(CONFIG.replace(train=train))
-        state = init(jax.random.split(jax.random.key(0), 2))
+        state = init(seed_keys(0, 2))  # the keys a run starts from: its compiled init
         np.testing.assert_array_equal(state.use_decision_values, [use_dv, use_dv])
         np.testing.assert_allclose(state.priorities, [priorities, priorities], rtol=1e-6)
 
@@ -460,11 +467,6 @@ def test_a_frozen_module_without_decision_values_in_a_dv_agent_is_said(full_run,
         warnings.simplefilter("always")
         initial_modules(adding, 2)
     assert not caught
-
-
-def _part_run(part_run: Path, tmp_path: Path) -> Path:
-    """A copy of the 200-step run (tests/host/conftest.py), to change."""
-    return Path(shutil.copytree(part_run, tmp_path / "part"))
 
 
 def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, part_run, tmp_path):
