@@ -25,7 +25,14 @@ CONFIG = Config(
     ),
 )
 """Chunks of 4 steps: the first update lands at step 12 (the third chunk), the target copy at
-step 16 (the fourth). Every test of this file runs this one compiled program."""
+step 16 (the fourth). The schedule and replay tests run this one compiled program."""
+
+SEEDS_CONFIG = CONFIG.replace(env=EnvConfig(id="grid-v0", max_steps=30))
+"""CONFIG on the toy grid (3 objectives, vector observations, the MLP torso), for the tests
+of seeds mapped and vmapped over: the loop's seed axis does not depend on the environment,
+and the grid's programs compile in a fraction of Cleaner's. Cleaner's seeds are mapped in
+tests/host/test_runner.py (a seed trains the same beside other seeds) and its networks vmapped
+in tests/agent/test_networks.py (values and gradients equal each seed's)."""
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +48,21 @@ def init(trainer):
 @pytest.fixture(scope="module")
 def chunk(trainer):
     return jax.jit(trainer.run_chunk)
+
+
+@pytest.fixture(scope="module")
+def seeds_trainer():
+    return make_train(SEEDS_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def seeds_init(seeds_trainer):
+    return jax.jit(seeds_trainer.init)
+
+
+@pytest.fixture(scope="module")
+def seeds_chunk(seeds_trainer):
+    return jax.jit(seeds_trainer.run_chunk)
 
 
 def _same(a, b) -> bool:
@@ -95,18 +117,19 @@ def test_modqn_learns_no_decision_values(init, chunk):
 
 
 @pytest.fixture(scope="module")
-def vmapped_train(trainer):
-    return jax.jit(jax.vmap(trainer.train))
+def vmapped_train(seeds_trainer):
+    return jax.jit(jax.vmap(seeds_trainer.train))
 
 
-def test_same_seed_same_params_different_seeds_differ(trainer, vmapped_train):
+def test_same_seed_same_params_different_seeds_differ(seeds_trainer, vmapped_train):
     keys = seed_keys(0, 2)
     final, metrics = vmapped_train(keys)
     again, _ = vmapped_train(keys)
     assert _same(final.learner.params, again.learner.params)
     a, b = (jax.tree.map(lambda x, i=i: x[i], final.learner.params) for i in range(2))
     assert not _same(a, b)
-    assert metrics.done.shape == (2, trainer.num_chunks, trainer.iterations_per_chunk, 1)
+    shape = (2, seeds_trainer.num_chunks, seeds_trainer.iterations_per_chunk, 1)
+    assert metrics.done.shape == shape
 
 
 def test_a_seed_has_one_key_whatever_the_run():
@@ -116,13 +139,13 @@ def test_a_seed_has_one_key_whatever_the_run():
     assert np.array_equal(seed_keys(0, 1)[0], jax.random.fold_in(jax.random.PRNGKey(0), 0))
 
 
-def test_vmapped_seeds_equal_separate_runs(trainer, init, chunk, vmapped_train):
+def test_vmapped_seeds_equal_separate_runs(seeds_trainer, seeds_init, seeds_chunk, vmapped_train):
     keys = seed_keys(3, 2)
     both, _ = vmapped_train(keys)
     for i in range(2):
-        alone = init(keys[i])
-        for c in range(trainer.num_chunks):
-            alone, _ = chunk(alone, jnp.int32(c * CONFIG.train.chunk_steps))
+        alone = seeds_init(keys[i])
+        for c in range(seeds_trainer.num_chunks):
+            alone, _ = seeds_chunk(alone, jnp.int32(c * CONFIG.train.chunk_steps))
         for x, y in zip(
             jax.tree.leaves(alone.learner.params),
             jax.tree.leaves(jax.tree.map(lambda v, i=i: v[i], both.learner.params)),
@@ -131,22 +154,23 @@ def test_vmapped_seeds_equal_separate_runs(trainer, init, chunk, vmapped_train):
             np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)  # batched kernels
 
 
-def test_mapped_seeds_equal_separate_runs_bit_for_bit(trainer, init, chunk):
+def test_mapped_seeds_equal_separate_runs_bit_for_bit(seeds_trainer, seeds_init, seeds_chunk):
     keys = seed_keys(3, 2)
-    mapped = jax.jit(over_seeds(trainer.run_chunk, "map"))
-    both = jax.jit(jax.vmap(trainer.init))(keys)
-    alone = [init(k) for k in keys]
-    for c in range(trainer.num_chunks):
+    mapped = jax.jit(over_seeds(seeds_trainer.run_chunk, "map"))
+    both = jax.jit(jax.vmap(seeds_trainer.init))(keys)
+    alone = [seeds_init(k) for k in keys]
+    for c in range(seeds_trainer.num_chunks):
         t0 = jnp.int32(c * CONFIG.train.chunk_steps)
         both, metrics = mapped(both, t0)
-        alone = [chunk(a, t0)[0] for a in alone]
-    assert metrics.done.shape == (2, trainer.iterations_per_chunk, 1)
+        alone = [seeds_chunk(a, t0)[0] for a in alone]
+    assert metrics.done.shape == (2, seeds_trainer.iterations_per_chunk, 1)
     for i, a in enumerate(alone):
         assert _same(a, jax.tree.map(lambda v, i=i: v[i], both))
 
 
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])
-def test_auto_seed_layout_maps_on_cpu_and_vmaps_elsewhere(trainer, backend):
+def test_auto_seed_layout_maps_on_cpu_and_vmaps_elsewhere(seeds_trainer, backend):
+    trainer = seeds_trainer
     assert trainer.iterations_per_chunk != 3  # else the two loops below could not be told apart
     states = jax.eval_shape(jax.vmap(trainer.init), seed_keys(0, 3))
     run = over_seeds(trainer.run_chunk, "auto", backend=backend)
