@@ -3,7 +3,7 @@
 The suite is mostly XLA compiling programs, and one test process kept 2 cores only 68% busy
 (docs/performance.md): it runs in one test process per core (pytest-xdist, at most
 `MAX_WORKERS`), each file in one process, so that a file's module fixtures are built once
-(`--dist loadfile`, pyproject.toml).
+(`--dist loadgroup`, pyproject.toml, with one group per file or per `SHARED_PROCESS` group).
 
 Many tests compile the same programs (the smoke preset's training chunk, evaluation, the
 environment's step), in one process or in several; XLA's persistent cache, one folder for the
@@ -63,6 +63,7 @@ COSTLIEST_FIRST = (
     "tests/envs/cleaner/test_cleaner.py",
     "tests/agent/test_loop.py",
     "tests/agent/test_learner.py",
+    "tests/host/test_gym_loop.py",
     "tests/host/test_parallel.py",
     "tests/apps/bench/test_env_bench.py",
     "tests/test_cli.py",
@@ -72,19 +73,35 @@ COSTLIEST_FIRST = (
     "tests/evaluation/test_evaluation.py",
 )
 """Files by their time in `pytest --durations=0`, costliest first: the test processes start
-on them (pyproject.toml: `--no-loadscope-reorder`, else pytest-xdist hands out the files with
+on them (pyproject.toml: `--no-loadscope-reorder`, else pytest-xdist hands out the groups with
 the most tests first), so that the session does not end with one process on a long file while
-the other waits. The first two compile different programs; the files after them that train the
-smoke preset load its program from the cache. Other files follow, in collection order."""
+the other waits. A file of `SHARED_PROCESS` goes with its group, whose place is its first
+file's: test_runner.py's group, test_reliability.py with it, is the costliest. The first two
+compile different programs; the files after them that train the smoke preset load its program
+from the cache. Other files follow, in collection order."""
+
+
+SHARED_PROCESS = {
+    "tests/host/test_runner.py": "tests/host/run-folders",
+    "tests/host/test_reliability.py": "tests/host/run-folders",
+}
+"""Files that run in one test process, under one group name: they share session fixtures (the
+run folders of tests/host/conftest.py), built once in that process."""
 
 
 def pytest_collection_modifyitems(config, items):
     rank = {name: index for index, name in enumerate(COSTLIEST_FIRST)}
 
-    def cost_rank(item) -> int:
-        return rank.get(item.path.relative_to(config.rootpath).as_posix(), len(rank))
+    def file_of(item) -> str:
+        return item.path.relative_to(config.rootpath).as_posix()
 
-    items.sort(key=cost_rank)  # stable: each file's tests keep their order
+    items.sort(key=lambda item: rank.get(file_of(item), len(rank)))  # stable: files keep order
+    # `--dist loadgroup` (pyproject.toml) hands out one group at a time: a file, or the files
+    # of SHARED_PROCESS together.
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            name = file_of(item)
+            item.add_marker(pytest.mark.xdist_group(SHARED_PROCESS.get(name, name)))
 
 
 CACHE = "MODQN_TEST_XLA_CACHE"

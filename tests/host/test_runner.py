@@ -19,18 +19,14 @@ from modqn.host.checkpoint import RUN_FORMAT, RunError, RunWarning, load_run
 from modqn.host.metrics import read_metrics, select_best
 from modqn.host.runner import train_run
 
-# The smoke preset with 2 seeds: the same compiled training program as the CLI and
-# reproduction tests, compiled once per session (tests/conftest.py).
+# The smoke preset with 2 seeds of the shared runs `full_run` and `part_run`
+# (tests/host/conftest.py): the same compiled training program as the CLI and reproduction
+# tests, compiled once per session (tests/conftest.py).
 CONFIG = Config.smoke()
 
 
 def _with_steps(total: int) -> Config:
     return CONFIG.replace(train=dataclasses.replace(CONFIG.train, total_steps=total))
-
-
-@pytest.fixture(scope="module")
-def full_run(tmp_path_factory) -> Path:
-    return train_run(CONFIG, tmp_path_factory.mktemp("runs") / "full", seeds=2, progress=False)
 
 
 def _leaves(tree):
@@ -40,6 +36,11 @@ def _leaves(tree):
 def _assert_same_params(a, b):
     for x, y in zip(_leaves(a), _leaves(b), strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def _part_run(part_run: Path, tmp_path: Path) -> Path:
+    """A copy of the 200-step run (tests/host/conftest.py), to change."""
+    return Path(shutil.copytree(part_run, tmp_path / "part"))
 
 
 def _checkpoint_steps(run):
@@ -89,9 +90,10 @@ def _chunk_starts(monkeypatch) -> list[int]:
     return starts
 
 
-def test_resume_gives_the_same_result_as_not_interrupting(full_run, tmp_path, monkeypatch):
-    part = tmp_path / "part"
-    train_run(_with_steps(200), part, seeds=2, progress=False)
+def test_resume_gives_the_same_result_as_not_interrupting(
+    full_run, part_run, tmp_path, monkeypatch
+):
+    part = _part_run(part_run, tmp_path)  # the first 200 steps of full_run's settings
     starts = _chunk_starts(monkeypatch)
     train_run(CONFIG, part, seeds=2, resume=True, progress=False)
     assert starts == [200, 300]  # only the chunks the interrupted run had not trained
@@ -259,7 +261,7 @@ def test_load_run_errors_name_the_folder(tmp_path):
         (tmp_path / "run.json").write_text(json.dumps(info))
         with pytest.raises(RunError, match=r"run\.json: 'seeds' must be a non-empty list"):
             load_run(tmp_path)
-    train_run(CONFIG, tmp_path, seeds=2, force=True, progress=False)  # a damaged run is replaced
+    train_run(_with_steps(200), tmp_path, seeds=2, force=True, progress=False)  # replaced
     assert load_run(tmp_path, "last").seeds == (0, 1)
 
 
@@ -307,12 +309,13 @@ def test_fresh_and_resumed_runs_share_one_compiled_chunk(full_run, tmp_path):
 
 
 def test_the_variant_and_the_priorities_reach_the_training_state():
+    from modqn.agent.loop import seed_keys
     from modqn.host.runner import compiled_trainer
 
     for use_dv, priorities in ((True, (1.0, 1.0, 1.0)), (False, (0.2, 0.3, 0.5))):
         train = dataclasses.replace(CONFIG.train, decision_values=use_dv, priorities=priorities)
         init, _ = compiled_trainer(CONFIG.replace(train=train), 2)
-        state = init(jax.random.split(jax.random.key(0), 2))
+        state = init(seed_keys(0, 2))  # the keys a run starts from: its compiled init
         np.testing.assert_array_equal(state.use_decision_values, [use_dv, use_dv])
         np.testing.assert_allclose(state.priorities, [priorities, priorities], rtol=1e-6)
 
@@ -466,15 +469,8 @@ def test_a_frozen_module_without_decision_values_in_a_dv_agent_is_said(full_run,
     assert not caught
 
 
-def _part_run(tmp_path: Path) -> Path:
-    """A 200-step run of the full run's settings, as a resume would find it."""
-    part = tmp_path / "part"
-    train_run(_with_steps(200), part, seeds=2, progress=False)
-    return part
-
-
-def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, tmp_path):
-    part = _part_run(tmp_path)
+def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, part_run, tmp_path):
+    part = _part_run(part_run, tmp_path)
     text = (part / "metrics.csv").read_text()
     (part / "metrics.csv").write_text(text + "0,99,1")  # stopped while writing its step
     with pytest.warns(RunWarning, match=r"metrics\.csv: its last line \(\d+\) is cut short"):
@@ -482,8 +478,8 @@ def test_a_cut_short_last_metrics_line_is_dropped_on_resume(full_run, tmp_path):
     assert read_metrics(part / "metrics.csv") == read_metrics(full_run / "metrics.csv")
 
 
-def test_a_malformed_metrics_line_before_the_last_is_named(tmp_path):
-    part = _part_run(tmp_path)
+def test_a_malformed_metrics_line_before_the_last_is_named(part_run, tmp_path):
+    part = _part_run(part_run, tmp_path)
     lines = (part / "metrics.csv").read_text().splitlines()
     lines[2] = "0,2,oops"
     (part / "metrics.csv").write_text("\n".join(lines) + "\n")
@@ -494,8 +490,8 @@ def test_a_malformed_metrics_line_before_the_last_is_named(tmp_path):
     assert after == before  # nothing written
 
 
-def test_a_missing_metrics_file_is_said_on_resume(tmp_path):
-    part = _part_run(tmp_path)
+def test_a_missing_metrics_file_is_said_on_resume(part_run, tmp_path):
+    part = _part_run(part_run, tmp_path)
     (part / "metrics.csv").unlink()
     with pytest.warns(RunWarning, match=r"metrics\.csv is missing: .* from step 200 on"):
         train_run(CONFIG, part, seeds=2, resume=True, progress=False)
