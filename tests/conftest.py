@@ -65,7 +65,6 @@ COSTLIEST_FIRST = (
     "tests/agent/test_learner.py",
     "tests/host/test_gym_loop.py",
     "tests/host/test_sharding.py",
-    "tests/test_scripts.py",
     "tests/host/test_parallel.py",
     "tests/apps/bench/test_env_bench.py",
     "tests/test_cli.py",

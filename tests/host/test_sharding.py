@@ -4,6 +4,7 @@ evaluates on another device count; runs that cannot share a program are refused 
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,8 @@ import pytest
 from modqn.config import Config, ConfigError
 from modqn.evaluation.results import evaluate_loaded
 from modqn.host.checkpoint import load_run
-from modqn.host.runner import Job, train_runs
+from modqn.host.metrics import read_metrics
+from modqn.host.runner import Job, train_run, train_runs
 from modqn.host.sharding import usable_devices
 
 HERE = Path(__file__).parent
@@ -28,16 +30,16 @@ def test_the_mesh_takes_the_most_devices_that_share_the_members_evenly(members, 
     assert usable_devices(members, list(range(devices))) == used
 
 
-def test_two_forced_host_devices_train_evaluate_and_resume_as_one_device_would(tmp_path):
+def test_two_forced_host_devices_train_resume_and_evaluate_as_one_device_would(tmp_path):
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (
-        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
-    ).strip()
+    flags = re.sub(r"--xla_force_host_platform_device_count=\d+", "", env.get("XLA_FLAGS", ""))
+    env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=2".strip()
     env["PYTHONPATH"] = os.pathsep.join(
         [str(HERE.parents[1] / "src"), *filter(None, [env.get("PYTHONPATH")])]
     )
+    group = tmp_path / "group"
     done = subprocess.run(
-        [sys.executable, str(HERE / "sharded_probe.py"), str(tmp_path)],
+        [sys.executable, str(HERE / "sharded_probe.py"), str(group)],
         env=env,
         capture_output=True,
         text=True,
@@ -47,12 +49,25 @@ def test_two_forced_host_devices_train_evaluate_and_resume_as_one_device_would(t
     probe = json.loads(done.stdout.strip().splitlines()[-1])
     assert probe["devices"] == 2 and probe["mesh"] == 2  # 4 members, 2 on each device
     assert probe["steps_done"] == [Config.smoke().train.total_steps] * 2
-    assert probe["same_params"] and probe["same_metrics"]  # bit for bit as alone
-    # The runs trained over two devices load and evaluate here, on one, to the same numbers.
-    runs = [load_run(tmp_path / "group" / name, "best") for name in ("dv", "nodv")]
-    assert jax.device_count() == 1 and [r.variant for r in runs] == ["dv", "nodv"]
-    here = [r.returns.tolist() for r in evaluate_loaded(runs, np.ones((1, 3)), episodes=2)]
-    assert here == probe["returns"]
+    assert [t["devices"] for t in probe["timing"]] == [2, 2]
+    # One seed of each variant, each at another place of its device's share, trained alone
+    # here on one device: bit for bit the sharded run's, and evaluated to the same returns.
+    assert jax.device_count() == 1
+    for name, seed in (("dv", 0), ("nodv", 1)):
+        config = Config.smoke()
+        config = config.replace(
+            train=dataclasses.replace(config.train, decision_values=name == "dv")
+        )
+        alone = train_run(config, tmp_path / "alone" / name, 1, seed, progress=False)
+        rows = [r for r in read_metrics(group / name / "metrics.csv") if r["seed"] == str(seed)]
+        assert rows and read_metrics(alone / "metrics.csv") == rows
+        sharded, one = load_run(group / name, "best"), load_run(alone, "best")
+        assert sharded.variant == one.variant == name
+        mine = jax.tree.map(lambda x, s=seed: x[s : s + 1], sharded.params)
+        for x, y in zip(jax.tree.leaves(mine), jax.tree.leaves(one.params), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        a, b = evaluate_loaded([sharded, one], np.ones((1, 3)), episodes=2)
+        np.testing.assert_array_equal(a.returns[0, seed], b.returns[0, 0])
 
 
 def _job(tmp_path, name: str, **train) -> Job:
