@@ -353,7 +353,8 @@ def test_a_module_joins_a_trained_agent_without_retraining_the_others(
 ):
     import modqn.host.checkpoint as checkpoint
     from modqn.agent.loop import seed_keys
-    from modqn.host.runner import compiled_trainer, initial_modules, with_modules
+    from modqn.host.modules import initial_modules, with_modules
+    from modqn.host.runner import compiled_trainer
 
     config = _adding_rg(full_run)
     out = train_run(config, tmp_path / "added", seeds=2, progress=False)
@@ -435,7 +436,7 @@ def test_a_one_seed_run_lends_its_module_to_every_seed(full_run, monkeypatch):
 def test_a_frozen_module_without_decision_values_in_a_dv_agent_is_said(full_run, monkeypatch):
     import modqn.host.checkpoint as checkpoint
     from modqn.host.checkpoint import RunWarning
-    from modqn.host.runner import initial_modules
+    from modqn.host.modules import initial_modules
 
     dv = load_run(full_run, "best")
     nodv_config = CONFIG.replace(train=dataclasses.replace(CONFIG.train, decision_values=False))

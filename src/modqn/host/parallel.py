@@ -251,9 +251,9 @@ def train_in_processes(
     here, not in a worker. Raises WorkerError if a worker fails: the others are stopped and
     keep their last complete checkpoint."""
     from modqn.host.metrics import read_metrics
+    from modqn.host.modules import initial_modules
     from modqn.host.progress import TrainProgress
     from modqn.host.run_folder import prepare_run_dir
-    from modqn.host.runner import initial_modules
     from modqn.host.signals import Stopped
 
     if len(groups) != len(jobs):

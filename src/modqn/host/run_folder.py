@@ -1,8 +1,10 @@
-"""The checks of a run folder before any work: what a fresh run, `--resume` and `--force` may
-find there, and the edits of a resumed run's config."""
+"""A run folder: the checks before any work (what a fresh run, `--resume` and `--force` may
+find there, the edits of a resumed run's config), and the folder a training opens, holds and
+marks (`open_run_folder`, `mark_failed`)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -18,7 +20,9 @@ from modqn.config import (
     ConfigError,
     check_count,
 )
+from modqn.envs import EnvSpec
 from modqn.host import checkpoint as ckpt
+from modqn.host.job import Job
 from modqn.host.lock import LOCK_NAME, check_not_in_use, hold_run
 
 
@@ -216,3 +220,76 @@ def _flatten(data: dict, prefix: str = "") -> dict:
         else:
             flat[f"{prefix}{key}"] = value
     return flat
+
+
+@dataclasses.dataclass
+class RunFolder:
+    """One run folder being trained, and where its run stands: its job, run.json's contents,
+    whether it resumes, its initial modules, its checkpoint store, and its metrics rows, best
+    scores and episode counts."""
+
+    job: Job
+    info: dict
+    resuming: bool
+    modules: dict
+    store: ckpt.CheckpointStore | None = None
+    step: int = 0
+    rows: list = dataclasses.field(default_factory=list)
+    best_score: list = dataclasses.field(default_factory=list)
+    counts: list = dataclasses.field(default_factory=list)
+
+    @property
+    def seed_ids(self) -> list[int]:
+        return self.info["seeds"]
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.job.out / "metrics.csv"
+
+
+def open_run_folder(job: Job, spec: EnvSpec, modules: dict, holding: contextlib.ExitStack):
+    """Check, create and hold `job`'s folder; a fresh run's run.json and config.json are
+    written first: from then on the folder is a run that --resume continues."""
+    config, out = job.config, job.out
+    resuming = prepare_run_dir(
+        out, config, job.seeds, job.seed, job.resume, job.force, job.accept_config_changes
+    )
+    ckpt.make_folder(out, "out")
+    info = {
+        "format": ckpt.RUN_FORMAT,
+        "version": ckpt.RUN_VERSION,
+        "seeds": list(range(job.seed, job.seed + job.seeds)),
+        "seed": job.seed,
+        "variant": "dv" if config.train.decision_values else "nodv",
+        "status": "running",
+        "steps_done": 0,
+        "config_sha256": config_checksum(config),  # of config.json, with this copy of it
+        "config": config.to_dict(),
+        "env": spec.to_dict(),
+    }
+    holding.enter_context(hold_run(out))
+    if not resuming:
+        ckpt.write_json_atomic(out / "run.json", info)
+        ckpt.write_json_atomic(out / "config.json", config.to_dict())
+    return RunFolder(job, info, resuming, modules)
+
+
+def mark_failed(out: Path, reason: str) -> None:
+    """run.json says `failed`, and why, when the run it says is running died of an error (a
+    resume refused before it began leaves run.json as it was). Where even that cannot be
+    written (a full disk), the error itself is what the user sees."""
+    try:
+        info = ckpt.read_run_info(out, check_seeds=False)
+    except ckpt.RunError:
+        return
+    if info.get("status") != "running":  # diverged (said already), or never restarted
+        return
+    with contextlib.suppress(OSError):
+        ckpt.write_json_atomic(out / "run.json", info | {"status": "failed", "error": reason})
+
+
+def close_stores(folders: list[RunFolder]) -> None:
+    for folder in folders:
+        if folder.store is not None:
+            folder.store.close()
+            folder.store = None

@@ -21,13 +21,11 @@ from modqn.config import (
     Config,
     ConfigError,
     EvalConfig,
-    parse_module_sources,
 )
 from modqn.envs import EnvSpec, is_jax_env
 from modqn.envs import make as make_env
 from modqn.host import checkpoint as ckpt
 from modqn.host.job import Job
-from modqn.host.lock import hold_run
 from modqn.host.metrics import (
     _append_metrics,
     _metrics_text,
@@ -38,8 +36,15 @@ from modqn.host.metrics import (
     read_metrics,
     select_best,
 )
+from modqn.host.modules import initial_modules, with_modules
 from modqn.host.progress import TrainProgress
-from modqn.host.run_folder import check_run_args, config_checksum, prepare_run_dir
+from modqn.host.run_folder import (
+    RunFolder,
+    check_run_args,
+    close_stores,
+    mark_failed,
+    open_run_folder,
+)
 from modqn.host.sharding import compiler_options, member_mesh, over_devices, shard_members
 from modqn.host.signals import sigint_ignored
 from modqn.tree import committed, where_leading
@@ -140,47 +145,6 @@ def finite_seeds(params) -> jax.Array:
     return jnp.all(jnp.stack(flags), axis=0)
 
 
-def initial_modules(config: Config, seeds: int, replacing: Path | None = None) -> dict:
-    """The modules `train.init_modules` names ({objective index: params [seeds, ...]}), from
-    their runs' best checkpoints, checked against this run's shapes. `replacing`: the folder
-    that `--force` will delete, which cannot be a source. A MODQN module frozen in a MODQN-DV
-    agent keeps its untrained decision value: that is allowed, and said."""
-    from modqn.agent.networks import swap_modules
-
-    spec = env_spec(config)
-    sources = parse_module_sources(config.train.init_modules, "train.init_modules", spec.objectives)
-    for objective, source in sources.items():
-        if replacing is not None and Path(source).resolve() == Path(replacing).resolve():
-            raise ConfigError(
-                f"train.init_modules {objective}: {source} is the run folder that --force would "
-                "replace; train into another folder"
-            )
-    modules = ckpt.load_modules(
-        sources,
-        seeds,
-        spec,
-        flag="train.init_modules",
-        view=config.network.view,
-        acting_on_decision_values=config.train.frozen if config.train.decision_values else (),
-    )
-    try:
-        swap_modules(ckpt.abstract_params(config, seeds, spec), modules)
-    except ConfigError as error:
-        raise ConfigError(f"train.init_modules: {error}") from error
-    return modules
-
-
-def with_modules(state, modules: dict):
-    """A fresh training state whose online and target networks of the given objectives are
-    `modules` ({objective index: params [S, ...]}); the optimiser state does not depend on
-    the parameters' values (Adam's moments start at zero)."""
-    from modqn.agent.networks import swap_modules
-
-    params = swap_modules(state.learner.params, modules)
-    learner = state.learner.replace(params=params, target_params=jax.tree.map(jnp.copy, params))
-    return state.replace(learner=learner)
-
-
 def train_run(
     config: Config,
     out: Path,
@@ -217,14 +181,14 @@ def train_runs(jobs: Sequence[Job], progress: bool = True) -> list[Path]:
     folders = []
     with contextlib.ExitStack() as holding:
         for job, (spec, modules) in zip(jobs, prepared, strict=True):
-            folders.append(_open_folder(job, spec, modules, holding))
+            folders.append(open_run_folder(job, spec, modules, holding))
         try:
             _train_in_folders(folders, prepared[0][0], progress)
         except Exception as error:
-            _close_stores(folders)
+            close_stores(folders)
             reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
             for folder in folders:
-                _mark_failed(folder.job.out, reason)
+                mark_failed(folder.job.out, reason)
             if isinstance(error, OSError):
                 names = ", ".join(str(f.job.out) for f in folders)
                 raise ckpt.RunError(f"{names}: training failed ({reason})") from error
@@ -273,71 +237,7 @@ def _check_trainable_together(jobs: Sequence[Job], specs: Sequence[EnvSpec]) -> 
         )
 
 
-@dataclasses.dataclass
-class _Folder:
-    """One run folder of a training and where its run stands."""
-
-    job: Job
-    info: dict
-    resuming: bool
-    modules: dict
-    store: ckpt.CheckpointStore | None = None
-    step: int = 0
-    rows: list = dataclasses.field(default_factory=list)
-    best_score: list = dataclasses.field(default_factory=list)
-    counts: list = dataclasses.field(default_factory=list)
-
-    @property
-    def seed_ids(self) -> list[int]:
-        return self.info["seeds"]
-
-    @property
-    def metrics_path(self) -> Path:
-        return self.job.out / "metrics.csv"
-
-
-def _open_folder(job: Job, spec: EnvSpec, modules: dict, holding: contextlib.ExitStack):
-    """Check, create and hold `job`'s folder; a fresh run's run.json and config.json are
-    written first: from then on the folder is a run that --resume continues."""
-    config, out = job.config, job.out
-    resuming = prepare_run_dir(
-        out, config, job.seeds, job.seed, job.resume, job.force, job.accept_config_changes
-    )
-    ckpt.make_folder(out, "out")
-    info = {
-        "format": ckpt.RUN_FORMAT,
-        "version": ckpt.RUN_VERSION,
-        "seeds": list(range(job.seed, job.seed + job.seeds)),
-        "seed": job.seed,
-        "variant": "dv" if config.train.decision_values else "nodv",
-        "status": "running",
-        "steps_done": 0,
-        "config_sha256": config_checksum(config),  # of config.json, with this copy of it
-        "config": config.to_dict(),
-        "env": spec.to_dict(),
-    }
-    holding.enter_context(hold_run(out))
-    if not resuming:
-        ckpt.write_json_atomic(out / "run.json", info)
-        ckpt.write_json_atomic(out / "config.json", config.to_dict())
-    return _Folder(job, info, resuming, modules)
-
-
-def _mark_failed(out: Path, reason: str) -> None:
-    """run.json says `failed`, and why, when the run it says is running died of an error (a
-    resume refused before it began leaves run.json as it was). Where even that cannot be
-    written (a full disk), the error itself is what the user sees."""
-    try:
-        info = ckpt.read_run_info(out, check_seeds=False)
-    except ckpt.RunError:
-        return
-    if info.get("status") != "running":  # diverged (said already), or never restarted
-        return
-    with contextlib.suppress(OSError):
-        ckpt.write_json_atomic(out / "run.json", info | {"status": "failed", "error": reason})
-
-
-def _start(folder: _Folder, trainer: MemberTrainer, columns: list[str]):
+def _start(folder: RunFolder, trainer: MemberTrainer, columns: list[str]):
     """`folder`'s training state and best params: restored from its newest checkpoint, or
     fresh (with its initial modules); its metrics.csv and run.json agree with that step."""
     config, tc = folder.job.config, folder.job.config.train
@@ -386,7 +286,7 @@ def _concatenated(trees: list):
 
 
 def _train_in_folders(
-    folders: list[_Folder], spec: EnvSpec, progress: bool, until: int | None = None
+    folders: list[RunFolder], spec: EnvSpec, progress: bool, until: int | None = None
 ) -> None:
     """Train the held, checked folders as one batch of members to `until` steps (default:
     the end), saving, selecting and reporting each after every chunk."""
@@ -400,7 +300,7 @@ def _train_in_folders(
     started = [_start(f, t, columns) for f, t in zip(folders, trainers, strict=True)]
     steps = {folder.step for folder in folders}
     if len(steps) > 1:  # stopped between the folders' saves: the ones behind catch up alone
-        _close_stores(folders)
+        close_stores(folders)
         for folder in folders:
             if folder.step < max(steps):
                 _train_in_folders([folder], spec, progress, until=max(steps))
@@ -472,7 +372,7 @@ def _train_in_folders(
                 for folder in folders:
                     folder.info["status"] = "interrupted"
                     ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
-            _close_stores(folders)
+            close_stores(folders)
             bar.close()
     timing = _timing(trainer, members, tc.chunk_steps, first_chunk_s, timed_s, timed_chunks)
     for folder in folders:
@@ -500,13 +400,6 @@ def _timing(trainer, members, chunk_steps, first_chunk_s, timed_s, timed_chunks)
         "first_chunk_s": None if first_chunk_s is None else round(first_chunk_s, 2),
         "steps_per_s": None if rate is None else round(rate, 1),
     }
-
-
-def _close_stores(folders: list[_Folder]) -> None:
-    for folder in folders:
-        if folder.store is not None:
-            folder.store.close()
-            folder.store = None
 
 
 def run_chunk_checked(trainer, state, step: int, folders, seed_ids, tc):
