@@ -311,7 +311,6 @@ def _train_in_folders(
     state = trainer.place(_concatenated([s for s, _ in started]))
     best_params = trainer.place(_concatenated([b for _, b in started]))
     del started
-    seed_ids = [s for folder in folders for s in folder.seed_ids]
 
     bar = TrainProgress(
         progress, {f.job.name: (tc.total_steps, step) for f in folders}, spec.objectives
@@ -322,7 +321,9 @@ def _train_in_folders(
     try:
         while step < until:
             chunk_started = time.perf_counter()
-            state, metrics = run_chunk_checked(trainer, state, step, folders, seed_ids, tc)
+            state, metrics = _run_chunk_checked(
+                trainer, state, step, folders, bounds, tc.chunk_steps
+            )
             host_metrics = jax.tree.map(np.asarray, metrics)
             take = []
             for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
@@ -402,27 +403,28 @@ def _timing(trainer, members, chunk_steps, first_chunk_s, timed_s, timed_chunks)
     }
 
 
-def run_chunk_checked(trainer, state, step: int, folders, seed_ids, tc):
+def _run_chunk_checked(trainer, state, step: int, folders, bounds, chunk_steps: int):
     """One chunk from `step`; a member whose parameters are no longer finite stops the
-    training before anything of the chunk is kept (the checkpoints stay good)."""
+    training before anything of the chunk is kept (the checkpoints stay good), and marks its
+    folder diverged. `bounds`: where each folder's members start, and the end."""
     state, metrics = trainer.run_chunk(state, jnp.int32(step))
     finite = np.asarray(finite_seeds(state.learner.params))
     if not finite.all():
-        bad = [seed_ids[i] for i in np.flatnonzero(~finite)]
-        bounds = np.cumsum([0] + [len(f.seed_ids) for f in folders])
-        for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
-            if not finite[a:b].all():
-                folder.info["status"] = "diverged"
-                ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
-        names = ", ".join(
-            str(f.job.out)
+        diverged = [
+            f
             for f, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True)
             if not finite[a:b].all()
-        )
+        ]
+        for folder in diverged:
+            folder.info["status"] = "diverged"
+            ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+        seed_ids = [s for folder in folders for s in folder.seed_ids]
+        bad = [seed_ids[i] for i in np.flatnonzero(~finite)]
         kept = f"the checkpoints up to step {step} are kept" if step else "nothing saved"
         raise ckpt.RunError(
-            f"{names}: training diverged: seed(s) {bad} have non-finite parameters after "
-            f"step {step + tc.chunk_steps}; {kept} (a smaller train.learning_rate may help)"
+            f"{', '.join(str(f.job.out) for f in diverged)}: training diverged: seed(s) {bad} "
+            f"have non-finite parameters after step {step + chunk_steps}; {kept} (a smaller "
+            "train.learning_rate may help)"
         )
     return state, metrics
 
