@@ -160,11 +160,15 @@ def _worker_env(cores: frozenset[int]) -> dict[str, str]:
 # is how a worker is stopped cleanly. On Linux it asks for SIGINT when its parent ends
 # (prctl PR_SET_PDEATHSIG = 1), so that a caller killed outright (kill -9) leaves no worker
 # training on, holding its run's lock; a parent gone before that request (its pid, argv[2],
-# differs from os.getppid()) stops it at once.
+# differs from os.getppid()) stops it at once. prctl is variadic: its arguments are passed as
+# unsigned longs, as the kernel reads them (as C ints, a register's upper half is not defined,
+# and the kernel can refuse the signal number).
 _PINNED_BOOT = (
     "import ctypes, importlib, os, signal, sys; "
     "signal.signal(signal.SIGINT, signal.default_int_handler); "
-    "sys.platform.startswith('linux') and ctypes.CDLL(None).prctl(1, int(signal.SIGINT), 0, 0, 0); "
+    "u = ctypes.c_ulong; "
+    "sys.platform.startswith('linux') and ctypes.CDLL(None).prctl("
+    "1, u(signal.SIGINT), u(0), u(0), u(0)); "
     "os.getppid() != int(sys.argv[2]) and os.kill(os.getpid(), signal.SIGINT); "
     "os.sched_setaffinity(0, {int(c) for c in sys.argv[1].split(',')}); "
     "getattr(importlib.import_module(sys.argv[3]), sys.argv[4])(sys.argv[5:])"
