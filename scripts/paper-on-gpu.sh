@@ -17,7 +17,7 @@
 # are installed from --wheels (made by scripts/accelerator-wheels.sh on a machine with
 # network) into a temporary folder; nothing is fetched.
 set -euo pipefail
-usage() { sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//' >&2; exit 2; }
+usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0" >&2; exit 2; }
 [[ $# -ge 1 && $1 != -* ]] || usage
 out=$1
 shift
