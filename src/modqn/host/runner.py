@@ -341,13 +341,9 @@ def _train_in_folders(
             timing = _timing(trainer, members, tc.chunk_steps, first_chunk_s, timed_s, timed_chunks)
             for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
                 meta = {"step": step, "best_score": folder.best_score, "episodes": folder.counts}
-                folder.store.save(
-                    step,
-                    _members(state, int(a), int(b), members),
-                    _members(state.learner.params, int(a), int(b), members),
-                    _members(best_params, int(a), int(b), members),
-                    meta,
-                )
+                mine = _members(state, int(a), int(b), members)  # its params are part of it
+                best = _members(best_params, int(a), int(b), members)
+                folder.store.save(step, mine, mine.learner.params, best, meta)
                 folder.step = folder.info["steps_done"] = step
                 folder.info["timing"] = timing
                 ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
@@ -404,7 +400,7 @@ def _timing(trainer, members, chunk_steps, first_chunk_s, timed_s, timed_chunks)
 
 
 def _run_chunk_checked(trainer, state, step: int, folders, bounds, chunk_steps: int):
-    """One chunk from `step`; a member whose parameters are no longer finite stops the
+    """One chunk from `step`; a member whose parameters are not all finite stops the
     training before anything of the chunk is kept (the checkpoints stay good), and marks its
     folder diverged. `bounds`: where each folder's members start, and the end."""
     state, metrics = trainer.run_chunk(state, jnp.int32(step))
