@@ -18,11 +18,12 @@ file checks the one-core flags, and that they give the same numbers, on its own.
 The suite compiles with LLVM's optimisation level 0 (`FAST_COMPILE`): XLA's own passes (fusion,
 simplification) all run, LLVM's code generation is quicker and its code slower, and the suite's
 programs run for seconds but compile for minutes (docs/performance.md: the whole suite took 30%
-less time). Tests marked `production_flags` (the jit-against-no-jit checks, which would catch a
-miscompilation) run in a child process with the XLA_FLAGS the suite was started with, as a
-user's process compiles.
+less time). The tests marked `production_flags` (the jit-against-no-jit checks, which would
+catch a miscompilation) compile their programs with `production_jit`, at the optimisation level
+of the XLA_FLAGS the suite was started with, as a user's process compiles.
 """
 
+import functools
 import os
 import shutil
 import subprocess
@@ -31,8 +32,6 @@ import tempfile
 
 import pytest
 
-PRODUCTION = "MODQN_TEST_PRODUCTION_FLAGS"
-"""Set in the child process that runs a `production_flags` test: the suite's flags are not added."""
 USER_FLAGS = "MODQN_TEST_USER_XLA_FLAGS"
 """XLA_FLAGS as the suite was started with, before this file added its own."""
 SCHEDULER = "--xla_cpu_enable_concurrency_optimized_scheduler"
@@ -42,7 +41,7 @@ os.environ.setdefault(USER_FLAGS, os.environ.get("XLA_FLAGS", ""))
 _flags = os.environ.get("XLA_FLAGS", "")  # read when JAX's backend starts
 if SCHEDULER not in _flags:
     _flags = f"{_flags} {SCHEDULER}=true"
-if PRODUCTION not in os.environ and "--xla_backend_optimization_level" not in _flags:
+if "--xla_backend_optimization_level" not in _flags:
     _flags = f"{_flags} {FAST_COMPILE}"
 os.environ["XLA_FLAGS"] = _flags.strip()
 
@@ -134,30 +133,32 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 def pytest_configure(config):
     config.addinivalue_line(
         "markers",
-        "production_flags: run in a child process compiling with the XLA flags the suite was "
-        "started with (LLVM's default optimisation level), not the suite's faster-compiling ones",
+        "production_flags: jit against no jit, the jitted program compiled at the starting XLA "
+        "flags' optimisation level (the `production_jit` fixture), as a user's process compiles",
     )
 
 
-@pytest.hookimpl(tryfirst=True)
-def pytest_pyfunc_call(pyfuncitem):
-    """Run a `production_flags` test in a child pytest, unless this is that child."""
-    if PRODUCTION in os.environ or pyfuncitem.get_closest_marker("production_flags") is None:
-        return None
-    env = dict(os.environ, XLA_FLAGS=os.environ[USER_FLAGS], **{PRODUCTION: "1"})
-    command = [sys.executable, "-m", "pytest", "-o", "addopts=", "-q", "-p", "no:cacheprovider"]
-    child = subprocess.run(
-        [*command, pyfuncitem.nodeid],
-        cwd=pyfuncitem.config.rootpath,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
+def _user_optimization_level() -> int:
+    """LLVM's optimisation level in a process started with the suite's starting XLA_FLAGS: the
+    level in XLA's debug options once those flags are parsed, read in a child process (flags
+    are parsed once per process, and this one's include `FAST_COMPILE`)."""
+    read = (
+        "from jax._src.lib import xla_client as xc; "
+        "print(xc.CompileOptions().executable_build_options.debug_options"
+        ".xla_backend_optimization_level)"
     )
-    if child.returncode != 0:
-        pytest.fail(
-            f"{pyfuncitem.nodeid} failed in its child process (exit code {child.returncode}):\n"
-            f"{child.stdout[-6000:]}{child.stderr[-3000:]}",
-            pytrace=False,
-        )
-    return True
+    env = dict(os.environ, XLA_FLAGS=os.environ[USER_FLAGS])
+    done = subprocess.run(
+        [sys.executable, "-c", read], env=env, capture_output=True, text=True, check=True
+    )
+    return int(done.stdout.strip())
+
+
+@pytest.fixture(scope="session")
+def production_jit():
+    """`jax.jit` compiling as a user's process does, at the starting flags' optimisation level
+    (a per-program compiler option), not the suite's `FAST_COMPILE`."""
+    if FAST_COMPILE not in os.environ["XLA_FLAGS"]:  # the starting flags chose the level
+        return jax.jit
+    options = {"xla_backend_optimization_level": _user_optimization_level()}
+    return functools.partial(jax.jit, compiler_options=options)

@@ -98,10 +98,10 @@ def test_modqn_learns_no_decision_values():
 
 
 @pytest.mark.production_flags
-def test_jit_matches_no_jit():
+def test_jit_matches_no_jit(production_jit):
     _, state, update = _setup()
     batch = _batch(1)
-    jitted, jitted_metrics = jax.jit(update)(state, batch)
+    jitted, jitted_metrics = production_jit(update)(state, batch)
     with jax.disable_jit():
         eager, eager_metrics = update(state, batch)
     np.testing.assert_allclose(jitted_metrics["grad_norm"], eager_metrics["grad_norm"], rtol=1e-4)

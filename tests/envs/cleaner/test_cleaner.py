@@ -59,9 +59,9 @@ def test_api_shapes_and_dtypes():
 
 
 @pytest.mark.production_flags
-def test_jit_and_no_jit_agree():
-    _, state = _reset(jax.random.key(3), PARAMS)
-    jitted = _auto(jax.random.key(4), state, jnp.int32(2), PARAMS)
+def test_jit_and_no_jit_agree(production_jit):
+    _, state = production_jit(ENV.reset)(jax.random.key(3), PARAMS)
+    jitted = production_jit(ENV.step_auto_reset)(jax.random.key(4), state, jnp.int32(2), PARAMS)
     with jax.disable_jit():
         plain_reset = ENV.reset(jax.random.key(3), PARAMS)
         plain = ENV.step_auto_reset(jax.random.key(4), plain_reset[1], jnp.int32(2), PARAMS)
