@@ -84,9 +84,15 @@ from the cache. Other files follow, in collection order."""
 SHARED_PROCESS = {
     "tests/host/test_runner.py": "tests/host/run-folders",
     "tests/host/test_reliability.py": "tests/host/run-folders",
+    "tests/host/test_sharding.py": "tests/host/run-folders",
+    "tests/host/test_parallel.py": "tests/host/run-folders",
+    "tests/apps/test_reproduce.py": "reproductions",
+    "tests/test_scripts.py": "reproductions",
 }
-"""Files that run in one test process, under one group name: they share session fixtures (the
-run folders of tests/host/conftest.py), built once in that process."""
+"""Files that run in one test process, under one group name, one after the other: the run
+folders of tests/host/conftest.py are session fixtures, built once in that process; the smoke
+reproduction of tests/test_scripts.py compiles the programs of test_reproduce.py's, and loads
+them from the cache when it follows it."""
 
 
 def pytest_collection_modifyitems(config, items):
@@ -162,3 +168,15 @@ def production_jit():
         return jax.jit
     options = {"xla_backend_optimization_level": _user_optimization_level()}
     return functools.partial(jax.jit, compiler_options=options)
+
+
+@pytest.fixture(scope="session")
+def reproduced(tmp_path_factory):
+    """The smoke preset's reproduction, 2 seeds, 2 evaluation episodes: read by
+    tests/apps/test_reproduce.py, and resumed finished by tests/test_scripts.py (one test
+    process, `SHARED_PROCESS`)."""
+    from modqn.apps.reproduce import reproduce
+
+    out = tmp_path_factory.mktemp("repro")
+    reproduce("smoke", seeds=2, out=out, episodes=2, progress=False)
+    return out

@@ -3,6 +3,7 @@ reproduction to its tables and timings."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,8 +39,12 @@ def test_an_unknown_argument_is_refused():
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="the script is for Linux hosts")
-def test_a_tiny_budget_writes_tables_and_timings(tmp_path):
+def test_a_tiny_budget_writes_tables_and_timings(tmp_path, reproduced):
+    # The reproduction these settings make, trained and evaluated by tests/conftest.py: the
+    # script's `modqn reproduce` finds it finished, with the settings it passes, and resumes it.
     out = tmp_path / "out"
+    shutil.copytree(reproduced, out / "reproduce")
+    (out / "reproduce" / "tables.md").unlink()  # written again by the evaluation
     args = [str(out), "--preset", "smoke", "--budget", "400", "--seeds", "2", "--episodes", "2"]
     done = _run([*args, "--no-check"])
     assert done.returncode == 0, done.stderr[-3000:]
@@ -50,4 +55,5 @@ def test_a_tiny_budget_writes_tables_and_timings(tmp_path):
     for variant in ("dv", "nodv"):  # both variants, 2 seeds each, in one program
         assert timing[variant]["steps_done"] == 400 and timing[variant]["members"] == 4
         assert timing[variant]["steps_per_s"] > 0
-    assert timing["reproduce_phases_s"]["train"] > 0
+    phases = timing["reproduce_phases_s"]  # the finished training resumed: seconds of nothing
+    assert phases["train"] >= 0 and phases["evaluate"] > 0 and phases["total"] > 0

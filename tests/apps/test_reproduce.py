@@ -15,13 +15,6 @@ from modqn.evaluation.results import evaluate_loaded, evaluate_runs, summarise
 from modqn.host.checkpoint import RunError, RunWarning
 
 
-@pytest.fixture(scope="module")
-def reproduced(tmp_path_factory):
-    out = tmp_path_factory.mktemp("repro")
-    reproduce("smoke", seeds=2, out=out, episodes=2, progress=False)
-    return out
-
-
 def test_reproduce_writes_everything(reproduced):
     for name in (
         "tables.md",

@@ -94,7 +94,7 @@ def launched(monkeypatch):
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPU cores")
-def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, launched):
+def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, launched, full_run):
     jobs = [
         Job("dv", _variant(True), tmp_path / "workers" / "dv", seeds=2),
         Job("nodv", _variant(False), tmp_path / "workers" / "nodv", seeds=2),
@@ -110,9 +110,11 @@ def test_workers_train_pinned_and_give_the_same_runs_as_in_process(tmp_path, lau
         # The caller's XLA_FLAGS (tests/conftest.py sets the scheduler flag), kept as set: the
         # workers load this process's programs from the cache. The one-core flags: below.
         assert said[1] == f"modqn worker: XLA_FLAGS={os.environ['XLA_FLAGS']}"
-    # ... and the runs are the same as in this process.
-    for job in jobs:
-        here = train_run(job.config, tmp_path / "here" / job.name, seeds=2, progress=False)
+    # ... and the runs are the same as in this process: MODQN-DV's is full_run's settings
+    # (tests/host/conftest.py), MODQN's is trained here.
+    assert _variant(True) == CONFIG  # full_run's config
+    nodv = train_run(_variant(False), tmp_path / "here" / "nodv", seeds=2, progress=False)
+    for job, here in zip(jobs, (full_run, nodv), strict=True):
         assert (job.out / "metrics.csv").read_text() == (here / "metrics.csv").read_text()
         worker, mine = (json.loads((o / "run.json").read_text()) for o in (job.out, here))
         assert worker.pop("timing")["members"] == mine.pop("timing")["members"] == 2
@@ -124,15 +126,15 @@ def test_a_worker_on_one_core_gets_the_one_core_flags_and_the_same_numbers(monke
     # a pinned process with the one-core flags, against one pinned to the same core with the
     # scheduler on. (Against this process on all its cores the bits may differ: on some CPUs
     # XLA splits a reduction by the number of threads, docs/performance.md.)
+    # Both compile at LLVM's level 0, as the suite does (tests/conftest.py): the scheduler is
+    # one of XLA's own passes, and the level is the same on both sides.
     core = frozenset({min(os.sched_getaffinity(0))})
+    fast = "--xla_backend_optimization_level=0"
     scheduler_on = "--xla_cpu_enable_concurrency_optimized_scheduler=true"
     outputs = {}
-    for name, flags in (("one-core flags", None), ("scheduler on", scheduler_on)):
+    for name, flags in (("one-core flags", fast), ("scheduler on", f"{fast} {scheduler_on}")):
         with monkeypatch.context() as patch:
-            if flags is None:
-                patch.delenv("XLA_FLAGS", raising=False)  # as a user's shell: none set
-            else:
-                patch.setenv("XLA_FLAGS", flags)  # a flag the caller sets is kept as set
+            patch.setenv("XLA_FLAGS", flags)  # a flag the caller sets is kept as set
             proc = parallel.pinned_python(
                 core,
                 "one_core_probe",
@@ -149,8 +151,9 @@ def test_a_worker_on_one_core_gets_the_one_core_flags_and_the_same_numbers(monke
             proc.kill()
         assert proc.returncode == 0, err
         outputs[name] = out.splitlines()
-    assert outputs["one-core flags"][0] == f"XLA_FLAGS={' '.join(parallel.ONE_CORE_XLA_FLAGS)}"
-    assert outputs["scheduler on"][0] == f"XLA_FLAGS={scheduler_on}"
+    one_core = " ".join(parallel.ONE_CORE_XLA_FLAGS)
+    assert outputs["one-core flags"][0] == f"XLA_FLAGS={fast} {one_core}"
+    assert outputs["scheduler on"][0] == f"XLA_FLAGS={fast} {scheduler_on}"
     digests = {name: lines[1] for name, lines in outputs.items()}
     assert digests["one-core flags"] == digests["scheduler on"], digests  # order, not arithmetic
 

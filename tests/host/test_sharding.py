@@ -30,7 +30,7 @@ def test_the_mesh_takes_the_most_devices_that_share_the_members_evenly(members, 
     assert usable_devices(members, list(range(devices))) == used
 
 
-def test_two_forced_host_devices_train_resume_and_evaluate_as_one_device_would(tmp_path):
+def test_two_forced_host_devices_train_resume_and_evaluate_as_one_device_would(tmp_path, full_run):
     env = dict(os.environ)
     flags = re.sub(r"--xla_force_host_platform_device_count=\d+", "", env.get("XLA_FLAGS", ""))
     env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=2".strip()
@@ -50,24 +50,24 @@ def test_two_forced_host_devices_train_resume_and_evaluate_as_one_device_would(t
     assert probe["devices"] == 2 and probe["mesh"] == 2  # 4 members, 2 on each device
     assert probe["steps_done"] == [Config.smoke().train.total_steps] * 2
     assert [t["devices"] for t in probe["timing"]] == [2, 2]
-    # One seed of each variant, each at another place of its device's share, trained alone
-    # here on one device: bit for bit the sharded run's, and evaluated to the same returns.
+    # Here, on one device: MODQN-DV's two seeds, the first device's share, are full_run's
+    # (the same settings, tests/host/conftest.py); MODQN's seed 1, second on the other device,
+    # is trained alone. Bit for bit the sharded runs', and evaluated to the same returns.
     assert jax.device_count() == 1
-    for name, seed in (("dv", 0), ("nodv", 1)):
-        config = Config.smoke()
-        config = config.replace(
-            train=dataclasses.replace(config.train, decision_values=name == "dv")
-        )
-        alone = train_run(config, tmp_path / "alone" / name, 1, seed, progress=False)
-        rows = [r for r in read_metrics(group / name / "metrics.csv") if r["seed"] == str(seed)]
-        assert rows and read_metrics(alone / "metrics.csv") == rows
-        sharded, one = load_run(group / name, "best"), load_run(alone, "best")
-        assert sharded.variant == one.variant == name
-        mine = jax.tree.map(lambda x, s=seed: x[s : s + 1], sharded.params)
-        for x, y in zip(jax.tree.leaves(mine), jax.tree.leaves(one.params), strict=True):
+    config = Config.smoke()
+    nodv = config.replace(train=dataclasses.replace(config.train, decision_values=False))
+    alone = train_run(nodv, tmp_path / "alone", 1, 1, progress=False)
+    for name, one, seeds in (("dv", full_run, ["0", "1"]), ("nodv", alone, ["1"])):
+        rows = [r for r in read_metrics(group / name / "metrics.csv") if r["seed"] in seeds]
+        assert rows and read_metrics(one / "metrics.csv") == rows
+        sharded, theirs = load_run(group / name, "best"), load_run(one, "best")
+        assert sharded.variant == theirs.variant == name
+        first, stop = int(seeds[0]), int(seeds[-1]) + 1
+        mine = jax.tree.map(lambda x, a=first, b=stop: x[a:b], sharded.params)
+        for x, y in zip(jax.tree.leaves(mine), jax.tree.leaves(theirs.params), strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-        a, b = evaluate_loaded([sharded, one], np.ones((1, 3)), episodes=2)
-        np.testing.assert_array_equal(a.returns[0, seed], b.returns[0, 0])
+        a, b = evaluate_loaded([sharded, theirs], np.ones((1, 3)), episodes=2)
+        np.testing.assert_array_equal(a.returns[0, first:stop], b.returns[0])
 
 
 def _job(tmp_path, name: str, **train) -> Job:
