@@ -76,9 +76,9 @@ COSTLIEST_FIRST = (
 on them (pyproject.toml: `--no-loadscope-reorder`, else pytest-xdist hands out the groups with
 the most tests first), so that the session does not end with one process on a long file while
 the other waits. A file of `SHARED_PROCESS` goes with its group, whose place is its first
-file's: test_runner.py's group, test_reliability.py with it, is the costliest. The first two
-compile different programs; the files after them that train the smoke preset load its program
-from the cache. Other files follow, in collection order."""
+file's: test_runner.py's group is the costliest. The first two compile different programs;
+the files after them that train the smoke preset load its program from the cache. Other files
+follow, in collection order."""
 
 
 SHARED_PROCESS = {
