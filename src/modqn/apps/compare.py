@@ -153,6 +153,14 @@ PRESETS: dict[str, Preset] = {
         gpi_iterations=5,
         net_arch=(128, 128),
     ),
+    # Cleaner on a CPU: the small preset's settings, one seed, a budget that runs in about half
+    # an hour (the gpu preset's 100,000 steps are hours per algorithm here).
+    "cleaner-small": Preset(
+        envs=(EnvSetup(CLEANER, 5_000, (-100.0, 0.0, -100.0), image=True),),
+        seeds=(0,),
+        gpi_iterations=5,
+        net_arch=(128, 128),
+    ),
     "gpu": Preset(
         envs=(
             EnvSetup(DST, 100_000, (0.0, -25.0), known_front=True),
