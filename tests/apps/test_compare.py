@@ -41,6 +41,11 @@ def test_cleaner_buffer_size_fits_the_memory_given():
     assert compare.BUFFER_BYTES_PER_TRANSITION * 1_000_000 == 20e9  # their default's 20 GB
 
 
+def test_figure_labels_name_each_environments_objectives():
+    assert compare.objective_names("cleaner-v0", 3) == ["ca", "fc", "rg"]
+    assert compare.objective_names("minecart-v0", 3) == ["ore1", "ore2", "fuel"]
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     pytest.importorskip("morl_baselines", reason="the optional extra: " + compare.INSTALL)

@@ -153,8 +153,8 @@ PRESETS: dict[str, Preset] = {
         gpi_iterations=5,
         net_arch=(128, 128),
     ),
-    # Cleaner on a CPU: the small preset's settings, one seed, a budget that runs in about half
-    # an hour (the gpu preset's 100,000 steps are hours per algorithm here).
+    # Cleaner on a CPU: the small preset's settings and budget, one seed; about 16 minutes on
+    # 2 cores (docs/compare.md), where the gpu preset's 100,000 steps take hours per baseline.
     "cleaner-small": Preset(
         envs=(EnvSetup(CLEANER, 5_000, (-100.0, 0.0, -100.0), image=True),),
         seeds=(0,),
@@ -616,7 +616,15 @@ def plot(results: dict, path: Path, smooth: int = 20) -> None:
 
 
 def objective_names(env_id: str, count: int) -> list[str]:
+    """The objectives' names: a JAX environment's spec's (cleaner-v0: ca, fc, rg), else the
+    Gymnasium adapter's."""
     try:
+        from modqn.envs.registry import is_jax_env, make
+
+        if is_jax_env(env_id):
+            from modqn.config import EnvConfig
+
+            return list(make(EnvConfig(id=env_id)).spec.objectives)
         from modqn.host.gym_loop import gym_spec
 
         return list(gym_spec(env_id).objectives)
