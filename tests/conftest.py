@@ -35,14 +35,15 @@ import pytest
 USER_FLAGS = "MODQN_TEST_USER_XLA_FLAGS"
 """XLA_FLAGS as the suite was started with, before this file added its own."""
 SCHEDULER = "--xla_cpu_enable_concurrency_optimized_scheduler"
-FAST_COMPILE = "--xla_backend_optimization_level=0"
+FAST_COMPILE = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 
 os.environ.setdefault(USER_FLAGS, os.environ.get("XLA_FLAGS", ""))
 _flags = os.environ.get("XLA_FLAGS", "")  # read when JAX's backend starts
 if SCHEDULER not in _flags:
     _flags = f"{_flags} {SCHEDULER}=true"
-if "--xla_backend_optimization_level" not in _flags:
-    _flags = f"{_flags} {FAST_COMPILE}"
+for _flag in FAST_COMPILE:
+    if _flag.split("=")[0] not in _flags:
+        _flags = f"{_flags} {_flag}"
 os.environ["XLA_FLAGS"] = _flags.strip()
 
 import jax  # noqa: E402
@@ -164,9 +165,12 @@ def _user_optimization_level() -> int:
 def production_jit():
     """`jax.jit` compiling as a user's process does, at the starting flags' optimisation level
     (a per-program compiler option), not the suite's `FAST_COMPILE`."""
-    if FAST_COMPILE not in os.environ["XLA_FLAGS"]:  # the starting flags chose the level
-        return jax.jit
-    options = {"xla_backend_optimization_level": _user_optimization_level()}
+    started = os.environ[USER_FLAGS]
+    options = {}
+    if "--xla_backend_optimization_level" not in started:
+        options["xla_backend_optimization_level"] = _user_optimization_level()
+    if "--xla_cpu_use_fusion_emitters" not in started:
+        options["xla_cpu_use_fusion_emitters"] = True  # XLA's default
     return functools.partial(jax.jit, compiler_options=options)
 
 

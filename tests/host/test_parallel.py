@@ -126,10 +126,10 @@ def test_a_worker_on_one_core_gets_the_one_core_flags_and_the_same_numbers(monke
     # a pinned process with the one-core flags, against one pinned to the same core with the
     # scheduler on. (Against this process on all its cores the bits may differ: on some CPUs
     # XLA splits a reduction by the number of threads, docs/performance.md.)
-    # Both compile at LLVM's level 0, as the suite does (tests/conftest.py): the scheduler is
-    # one of XLA's own passes, and the level is the same on both sides.
+    # Both compile with the suite's quicker code generation (tests/conftest.py, FAST_COMPILE):
+    # the scheduler is one of XLA's own passes, and the code generation is the same on both.
     core = frozenset({min(os.sched_getaffinity(0))})
-    fast = "--xla_backend_optimization_level=0"
+    fast = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
     scheduler_on = "--xla_cpu_enable_concurrency_optimized_scheduler=true"
     outputs = {}
     for name, flags in (("one-core flags", fast), ("scheduler on", f"{fast} {scheduler_on}")):
