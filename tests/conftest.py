@@ -15,12 +15,12 @@ worker on one core to that flag's default: a worker keeps a flag its caller set,
 of tests/host/test_parallel.py compile this process's programs and load them from the cache. That
 file checks the one-core flags, and that they give the same numbers, on its own.
 
-The suite compiles with LLVM's optimisation level 0 (`FAST_COMPILE`): XLA's own passes (fusion,
-simplification) all run, LLVM's code generation is quicker and its code slower, and the suite's
-programs run for seconds but compile for minutes (docs/performance.md: the whole suite took 30%
-less time). The tests marked `production_flags` (the jit-against-no-jit checks, which would
-catch a miscompilation) compile their programs with `production_jit`, at the optimisation level
-of the XLA_FLAGS the suite was started with, as a user's process compiles.
+The suite compiles with quicker code generation (`FAST_COMPILE`): LLVM's optimisation level 0
+and XLA's CPU fusion emitters off. XLA's own passes (fusion, simplification) all run; the code
+is slower, and the suite's programs run for seconds but compile for minutes (docs/startup.md,
+"The test suite"). The tests marked `production_flags` (the jit-against-no-jit checks, which
+would catch a miscompilation) compile their programs with `production_jit`, with the code
+generation of the XLA_FLAGS the suite was started with, as a user's process compiles.
 """
 
 import functools
@@ -163,8 +163,8 @@ def _user_optimization_level() -> int:
 
 @pytest.fixture(scope="session")
 def production_jit():
-    """`jax.jit` compiling as a user's process does, at the starting flags' optimisation level
-    (a per-program compiler option), not the suite's `FAST_COMPILE`."""
+    """`jax.jit` compiling as a user's process does: each `FAST_COMPILE` setting the suite added
+    is set back, per program (compiler options), to the starting flags' value."""
     started = os.environ[USER_FLAGS]
     options = {}
     if "--xla_backend_optimization_level" not in started:
