@@ -145,19 +145,24 @@ def pytest_configure(config):
     )
 
 
+XLA_DEFAULT_OPTIMIZATION_LEVEL = 3
+"""`xla_backend_optimization_level` in XLA's default debug options, for a JAX whose Python
+bindings do not show them."""
+
+
 def _user_optimization_level() -> int:
-    """LLVM's optimisation level in a process started with the suite's starting XLA_FLAGS: the
-    level in XLA's debug options once those flags are parsed, read in a child process (flags
-    are parsed once per process, and this one's include `FAST_COMPILE`)."""
+    """LLVM's optimisation level in a process started with the suite's starting XLA_FLAGS, which
+    do not set it: XLA's default, as its debug options say once those flags are parsed, read in
+    a child process (flags are parsed once per process, and this one's include `FAST_COMPILE`)."""
     read = (
         "from jax._src.lib import xla_client as xc; "
         "print(xc.CompileOptions().executable_build_options.debug_options"
         ".xla_backend_optimization_level)"
     )
     env = dict(os.environ, XLA_FLAGS=os.environ[USER_FLAGS])
-    done = subprocess.run(
-        [sys.executable, "-c", read], env=env, capture_output=True, text=True, check=True
-    )
+    done = subprocess.run([sys.executable, "-c", read], env=env, capture_output=True, text=True)
+    if done.returncode != 0:  # the private bindings moved
+        return XLA_DEFAULT_OPTIMIZATION_LEVEL
     return int(done.stdout.strip())
 
 
