@@ -244,6 +244,16 @@ def _ended(pid: int) -> bool:
     return state in ("Z", "X")  # a zombie has ended; init reaps it when it will
 
 
+def _signal_state(pid: int) -> str:
+    """A live process's state, parent and signal masks (pending, blocked, ignored, caught)."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError as error:
+        return str(error)
+    keys = ("State", "PPid", "ShdPnd", "SigPnd", "SigBlk", "SigIgn", "SigCgt")
+    return ", ".join(line for line in lines if line.split(":")[0] in keys)
+
+
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="PR_SET_PDEATHSIG is Linux's")
 def test_a_worker_ends_with_its_parent(tmp_path):
     """Failure 6: `modqn reproduce --parallel on` stopped outright left its workers training
@@ -265,7 +275,7 @@ def test_a_worker_ends_with_its_parent(tmp_path):
         deadline = time.monotonic() + 15
         while not _ended(pid) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert _ended(pid), "the worker outlived its parent"
+        assert _ended(pid), f"the worker outlived its parent: {_signal_state(pid)}"
     finally:
         os.close(write)
         parent.kill()
