@@ -90,10 +90,10 @@ SHARED_PROCESS = {
     "tests/apps/test_reproduce.py": "reproductions",
     "tests/test_scripts.py": "reproductions",
 }
-"""Files that run in one test process, under one group name, one after the other: the run
-folders of tests/host/conftest.py are session fixtures, built once in that process; the smoke
-reproduction of tests/test_scripts.py compiles the programs of test_reproduce.py's, and loads
-them from the cache when it follows it."""
+"""Files that run in one test process, under one group name, one after the other, so that the
+session fixtures they read are built once: the run folders of tests/host/conftest.py (the
+two-device and pinned-worker tests compare their runs with the smoke run), and the smoke
+reproduction (`reproduced`) that test_scripts.py's script resumes."""
 
 
 def pytest_collection_modifyitems(config, items):
@@ -140,8 +140,8 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 def pytest_configure(config):
     config.addinivalue_line(
         "markers",
-        "production_flags: jit against no jit, the jitted program compiled at the starting XLA "
-        "flags' optimisation level (the `production_jit` fixture), as a user's process compiles",
+        "production_flags: jit against no jit, the jitted program compiled with the starting "
+        "XLA flags' code generation (the `production_jit` fixture), as a user's process compiles",
     )
 
 
