@@ -616,18 +616,13 @@ def plot(results: dict, path: Path, smooth: int = 20) -> None:
 
 
 def objective_names(env_id: str, count: int) -> list[str]:
-    """The objectives' names: a JAX environment's spec's (cleaner-v0: ca, fc, rg), else the
-    Gymnasium adapter's."""
+    """The objectives' names, as training reads them (`modqn.host.runner.env_spec`: a JAX
+    environment's spec, cleaner-v0's ca, fc, rg, else the Gymnasium adapter's)."""
     try:
-        from modqn.envs.registry import is_jax_env, make
+        from modqn.config import Config, EnvConfig
+        from modqn.host.runner import env_spec
 
-        if is_jax_env(env_id):
-            from modqn.config import EnvConfig
-
-            return list(make(EnvConfig(id=env_id)).spec.objectives)
-        from modqn.host.gym_loop import gym_spec
-
-        return list(gym_spec(env_id).objectives)
+        return list(env_spec(Config(env=EnvConfig(id=env_id))).objectives)
     except Exception:  # a name is only a label here
         return [f"objective {i}" for i in range(count)]
 
