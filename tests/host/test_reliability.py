@@ -230,7 +230,8 @@ def test_sigterm_sighup_and_an_ignored_sigint_stop_as_ctrl_c_does(
 _PARENT = """
 import os, subprocess, sys
 from modqn.host import parallel
-worker = parallel.pinned_python(frozenset(os.sched_getaffinity(0)), "builtins", "input", [])
+cores = frozenset(os.sched_getaffinity(0))
+worker = parallel.pinned_python(cores, "waiting_worker", "main", [], cwd=sys.argv[1])
 print(worker.pid, flush=True)
 worker.wait()
 """
@@ -257,19 +258,20 @@ def _signal_state(pid: int) -> str:
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="PR_SET_PDEATHSIG is Linux's")
 def test_a_worker_ends_with_its_parent(tmp_path):
     """Failure 6: `modqn reproduce --parallel on` stopped outright left its workers training
-    on, holding their runs' locks. The worker here waits on an input that stays open."""
+    on, holding their runs' locks. The worker here waits until it is stopped
+    (tests/host/waiting_worker.py)."""
     import subprocess
     import sys
     import time
 
-    read, write = os.pipe()
     parent = subprocess.Popen(
-        [sys.executable, "-c", _PARENT], stdin=read, stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", _PARENT, str(Path(__file__).parent)],
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
-        os.close(read)
         pid = int(parent.stdout.readline())
-        assert parent.stdout.read(2) == "[]"  # the worker's prompt: it is waiting
+        assert parent.stdout.readline() == "waiting\n"  # the worker's own line
         parent.kill()
         parent.wait()
         deadline = time.monotonic() + 15
@@ -277,7 +279,6 @@ def test_a_worker_ends_with_its_parent(tmp_path):
             time.sleep(0.1)
         assert _ended(pid), f"the worker outlived its parent: {_signal_state(pid)}"
     finally:
-        os.close(write)
         parent.kill()
         if not _ended(pid):
             os.kill(pid, signal.SIGKILL)
