@@ -130,18 +130,17 @@ def pytest_sessionfinish(session):
     for path in _made:
         shutil.rmtree(path, ignore_errors=True)
     # pytest then collects garbage five times, to report exceptions raised in finalizers, each
-    # collection a scan of the whole heap (about 1.5 s in a test process by its end). Frozen,
-    # the heap is left out of them; what a finalizer raises during a test is reported with it.
+    # collection a scan of the whole heap. Frozen, the heap is left out of them; what a
+    # finalizer raises during a test is still reported with that test.
     gc.freeze()
 
 
 FULL_COLLECTION_EVERY = 1000
-"""Python's collector runs a full collection after this many collections of its middle
-generation (10 by default), and only once the objects that survived them have grown by a
-quarter of the older ones. A test process holds about 2 million objects by its end (JAX's caches
-of traced and compiled programs), and each full collection scans them all: by default, 35 to 40
-a process, 11 to 18 s of its CPU (docs/startup.md, "The test suite"). Fewer full collections
-free the same garbage, later."""
+"""In a test process, Python's collector runs a full collection after this many collections of
+its middle generation (10 by default). A test process ends up holding JAX's caches of hundreds
+of traced and compiled programs, and each full collection scans all of it; at the default, full
+collections took a tenth of the suite's CPU (docs/startup.md, "The test suite"). Rarer full
+collections free the same garbage, later."""
 gc.set_threshold(*gc.get_threshold()[:2], FULL_COLLECTION_EVERY)
 
 jax.config.update("jax_compilation_cache_dir", _cache_dir())

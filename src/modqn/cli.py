@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import gc
 import json
 import os
 import sys
@@ -421,32 +420,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-FULL_COLLECTION_EVERY = 100
-"""In a command's process, Python's collector runs a full collection after this many
-collections of its middle generation (10 by default; docs/startup.md, "The collector")."""
-
-
-def _settle_collector() -> None:
-    """Keep Python's collector off what a command holds until it ends: the objects importing
-    JAX, Flax, Optax and Orbax made, frozen (`gc.freeze`) so that no collection scans them again,
-    and the programs it traces, scanned by fewer full collections (`FULL_COLLECTION_EVERY`).
-    `main` called from Python leaves the caller's collector as it is."""
-    import flax.linen  # noqa: F401
-    import jax  # noqa: F401
-    import optax  # noqa: F401
-    import orbax.checkpoint  # noqa: F401
-
-    gc.freeze()
-    gc.set_threshold(*gc.get_threshold()[:2], FULL_COLLECTION_EVERY)
-
-
 def console() -> None:
     """The `modqn` command: `main`'s exit status. After Ctrl-C (or SIGTERM, SIGHUP), once what
     was kept has been said, the process ends at once (`os._exit`): JAX's threads may still be
     compiling, and Python's interpreter shutdown beside them can crash (SIGSEGV) after a clean
-    message."""
+    message. A command's process settles Python's collector first (`modqn.host.collector`)."""
     if sys.argv[1:2] and sys.argv[1] in HANDLERS:  # not for --help or --version
-        _settle_collector()
+        from modqn.host import collector
+        from modqn.host.parallel import use_one_core_xla_flags
+
+        use_one_core_xla_flags()  # before anything could start JAX's backend
+        collector.settle()
     code = main()
     if code in INTERRUPTED_CODES:
         for stream in (sys.stdout, sys.stderr):

@@ -199,18 +199,18 @@ def test_a_pinned_process_stops_on_sigint_even_when_its_caller_ignores_it():
 
     ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a shell's background job
     try:
-        proc = parallel.pinned_python(  # input() waits on the open pipe until stopped
+        proc = parallel.pinned_python(  # waits until stopped (tests/host/waiting_worker.py)
             frozenset(os.sched_getaffinity(0)),
-            "builtins",
-            "input",
+            "waiting_worker",
+            "main",
             [],
-            stdin=subprocess.PIPE,
+            cwd=Path(__file__).parent,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
         )
     finally:
         signal.signal(signal.SIGINT, ignored)
-    assert proc.stdout.read(2) == b"[]"  # its prompt: it is waiting
+    assert proc.stdout.readline() == b"waiting\n"
     proc.send_signal(signal.SIGINT)
     try:
         _, err = proc.communicate(timeout=30)

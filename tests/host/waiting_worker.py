@@ -1,5 +1,5 @@
-"""Started in a pinned process by tests/host/test_reliability.py (not a test file): a worker
-that says it is waiting, then waits until it is stopped.
+"""Started in a pinned process by tests/host/test_reliability.py and test_parallel.py (not a
+test file): a worker that says it is waiting, then waits until it is stopped.
 
 It waits as a training worker does, in short blocking calls with the interpreter between them,
 where Python runs a signal's handler. A stand-in blocked in one read that never returns (input()

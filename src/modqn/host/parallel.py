@@ -313,6 +313,9 @@ def train_in_processes(
 
 def _main(argv: list[str]) -> None:
     """A worker (started by `_launch`, pinned already): train the run of the JSON job argv[0]."""
+    from modqn.host import collector
+
+    collector.settle()
     job = Job.from_json(argv[0])
     print(f"modqn worker: {job.out} on CPU cores {sorted(os.sched_getaffinity(0))}", flush=True)
     if os.environ.get("XLA_FLAGS"):
