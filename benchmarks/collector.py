@@ -18,8 +18,6 @@ import os
 import sys
 import time
 
-import pytest
-
 _started = time.perf_counter()
 _seconds = [0.0, 0.0, 0.0]
 _counts = [0, 0, 0]
@@ -47,24 +45,26 @@ def _report(name: str) -> str:
 gc.callbacks.append(_time_collections)
 
 
-@pytest.hookimpl(tryfirst=True)  # before tests/conftest.py freezes the heap
-def pytest_sessionfinish(session) -> None:  # as a pytest plugin, in every process
-    name = os.environ.get("PYTEST_XDIST_WORKER", "pytest")
-    print(f"\n{_report(name)}", file=sys.__stderr__, flush=True)
+if "pytest" in sys.modules:  # loaded as a pytest plugin (a command's process imports no pytest)
+    import pytest
+
+    @pytest.hookimpl(tryfirst=True)  # before tests/conftest.py freezes the heap
+    def pytest_sessionfinish(session) -> None:
+        name = os.environ.get("PYTEST_XDIST_WORKER", "pytest")
+        print(f"\n{_report(name)}", file=sys.__stderr__, flush=True)
 
 
 def _main() -> None:
-    argv = sys.argv[1:]
-    if argv[:1] == ["--settled"]:
-        from modqn.host import collector
-        from modqn.host.parallel import use_one_core_xla_flags
+    settled = sys.argv[1:2] == ["--settled"]
+    argv = sys.argv[2:] if settled else sys.argv[1:]
+    atexit.register(lambda: print(_report(f"modqn {argv[0]}"), file=sys.stderr))
+    if settled:  # as the `modqn` command runs
+        from modqn.cli import console
 
-        argv = argv[1:]
-        use_one_core_xla_flags()
-        collector.settle()
+        sys.argv = ["modqn", *argv]
+        console()
     from modqn.cli import main
 
-    atexit.register(lambda: print(_report("modqn " + " ".join(argv[:1])), file=sys.stderr))
     sys.exit(main(argv))
 
 
