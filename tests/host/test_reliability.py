@@ -256,7 +256,7 @@ def _signal_state(pid: int) -> str:
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="PR_SET_PDEATHSIG is Linux's")
-def test_a_worker_ends_with_its_parent(tmp_path):
+def test_a_worker_ends_with_its_parent():
     """Failure 6: `modqn reproduce --parallel on` stopped outright left its workers training
     on, holding their runs' locks. The worker here waits until it is stopped
     (tests/host/waiting_worker.py)."""
@@ -269,6 +269,7 @@ def test_a_worker_ends_with_its_parent(tmp_path):
         stdout=subprocess.PIPE,
         text=True,
     )
+    pid = None
     try:
         pid = int(parent.stdout.readline())
         assert parent.stdout.readline() == "waiting\n"  # the worker's own line
@@ -280,7 +281,7 @@ def test_a_worker_ends_with_its_parent(tmp_path):
         assert _ended(pid), f"the worker outlived its parent: {_signal_state(pid)}"
     finally:
         parent.kill()
-        if not _ended(pid):
+        if pid is not None and not _ended(pid):
             os.kill(pid, signal.SIGKILL)
 
 
