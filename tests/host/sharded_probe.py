@@ -10,6 +10,7 @@ from pathlib import Path
 import jax
 
 from modqn.config import Config
+from modqn.host import collector
 from modqn.host.runner import Job, train_runs
 from modqn.host.sharding import member_mesh
 
@@ -46,4 +47,5 @@ def main(out: Path) -> None:
 
 
 if __name__ == "__main__":
+    collector.settle()  # as a `modqn` command's process runs
     main(Path(sys.argv[1]))
