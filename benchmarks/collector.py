@@ -58,14 +58,15 @@ def _main() -> None:
     settled = sys.argv[1:2] == ["--settled"]
     argv = sys.argv[2:] if settled else sys.argv[1:]
     atexit.register(lambda: print(_report(f"modqn {argv[0]}"), file=sys.stderr))
-    if settled:  # as the `modqn` command runs
+    if settled:  # as the `modqn` command runs; it ends the process
         from modqn.cli import console
 
         sys.argv = ["modqn", *argv]
         console()
-    from modqn.cli import main
+    else:
+        from modqn.cli import main
 
-    sys.exit(main(argv))
+        sys.exit(main(argv))
 
 
 if __name__ == "__main__":
