@@ -57,17 +57,17 @@ def test_two_forced_host_devices_train_resume_and_evaluate_as_one_device_would(t
     config = Config.smoke()
     nodv = config.replace(train=dataclasses.replace(config.train, decision_values=False))
     alone = train_run(nodv, tmp_path / "alone", 1, 1, progress=False)
-    for name, one, seeds in (("dv", full_run, ["0", "1"]), ("nodv", alone, ["1"])):
-        rows = [r for r in read_metrics(group / name / "metrics.csv") if r["seed"] in seeds]
+    for name, one, seeds in (("dv", full_run, slice(0, 2)), ("nodv", alone, slice(1, 2))):
+        mine = [str(s) for s in range(seeds.start, seeds.stop)]
+        rows = [r for r in read_metrics(group / name / "metrics.csv") if r["seed"] in mine]
         assert rows and read_metrics(one / "metrics.csv") == rows
         sharded, theirs = load_run(group / name, "best"), load_run(one, "best")
         assert sharded.variant == theirs.variant == name
-        first, stop = int(seeds[0]), int(seeds[-1]) + 1
-        mine = jax.tree.map(lambda x, a=first, b=stop: x[a:b], sharded.params)
-        for x, y in zip(jax.tree.leaves(mine), jax.tree.leaves(theirs.params), strict=True):
+        params = jax.tree.map(lambda x, s=seeds: x[s], sharded.params)
+        for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(theirs.params), strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         a, b = evaluate_loaded([sharded, theirs], np.ones((1, 3)), episodes=2)
-        np.testing.assert_array_equal(a.returns[0, first:stop], b.returns[0])
+        np.testing.assert_array_equal(a.returns[0, seeds], b.returns[0])
 
 
 def _job(tmp_path, name: str, **train) -> Job:
