@@ -76,7 +76,7 @@ class EnvConfig:
     types and defaults of its `EnvParams`)."""
 
     id: Annotated[str, at.MinLen(1)] = "cleaner-v0"
-    """Environment id: a JAX environment (cleaner-v0, corridor-v0, grid-v0, or
+    """Environment id: a JAX environment (cleaner-v0, corridor-v0, grid-v0, battery-v0, or
     package.module:factory) trains in the jitted loop, any Gymnasium id in the host loop."""
     max_steps: Count | None = None
     """Episode truncation length (None: the environment's own, Cleaner's EnvParams.max_steps)."""
@@ -84,10 +84,21 @@ class EnvConfig:
     """Cleaner: fewest chargers per layout."""
     max_chargers: ChargerCount = EnvParams.max_chargers
     """Cleaner: most chargers per layout (the reference's 2; the paper's text says 3)."""
+    objectives: tuple[str, ...] = ()
+    """Learn only these of the environment's objectives (empty: all); a single one trains the
+    single-objective agent that a module alone is measured against."""
+    energy_start_spread: Annotated[float, at.Interval(ge=0, lt=1)] = 0.0
+    """Cleaner and battery-v0, training episodes only: exploring starts, energy uniform in
+    [1 - spread, 1] of a full battery at each start (0: full, as the paper); evaluation always
+    starts full."""
 
     def __post_init__(self) -> None:
         check_fields(self, "env")
         check_count_range(self, "chargers", "env.")
+
+    def for_evaluation(self) -> EnvConfig:
+        """The environment that evaluation plays: the training-only choices undone."""
+        return dataclasses.replace(self, energy_start_spread=0.0)
 
 
 @dataclass(frozen=True)

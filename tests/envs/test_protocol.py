@@ -18,7 +18,8 @@ from modqn.envs import (
     spec_from_gym,
 )
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
-from modqn.envs.toy import Corridor, Grid
+from modqn.envs.toy import Battery, Corridor, Grid
+from modqn.envs.wrappers import select_objectives
 
 
 def test_cleaner_implements_the_protocol_with_its_spec():
@@ -74,6 +75,60 @@ def test_grid_pays_the_corner_reached_less_the_step_cost_jit_or_not():
         np.testing.assert_allclose(reward, [0.99, -0.01, -0.01], rtol=1e-6)
         assert bool(terminated) and obs[0] == 1.0
     assert make(EnvConfig(id="grid-v0")).spec.num_actions == 4
+
+
+def test_battery_charges_at_the_left_end_and_penalises_its_last_steps_jit_or_not():
+    env = Battery(length=4, capacity=6, low=2)
+    params = env.default_params
+    for step in (env.step, jax.jit(env.step)):
+        obs, state = env.reset(jax.random.key(0), params)
+        np.testing.assert_array_equal(obs, [0, 0, 1, 0, 1.0])  # cell 2, a full battery
+        rewards, ends = [], []
+        for action in (1, 1, 0, 0, 0, 1, 1, 1):  # right end twice, charger, right end again
+            obs, state, reward, terminated, truncated, _ = step(None, state, action, params)
+            rewards.append(np.asarray(reward))
+            ends.append(bool(terminated))
+        np.testing.assert_array_equal(
+            rewards,
+            [[1, 0], [0, 0], [0, 0], [0, -1], [0, 0], [0, 0], [0, 0], [1, 0]],
+        )
+        np.testing.assert_allclose(obs, [0, 0, 0, 1, 3 / 6])
+        assert not any(ends)
+    _, state = env.reset(jax.random.key(0), params)
+    rewards = []
+    for _ in range(6):  # stays at the right end until the battery is empty
+        _, state, reward, terminated, _, _ = env.step(None, state, 1, params)
+        rewards.append(float(reward[1]))
+    assert rewards == [0, 0, 0, -1, -1, -1] and bool(terminated)
+
+
+def test_battery_exploring_starts_leave_a_battery_of_at_least_one_step():
+    env = Battery(capacity=10, start_spread=0.95)
+    keys = jax.random.split(jax.random.key(0), 400)
+    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, env.default_params)
+    assert set(np.asarray(states.energy).tolist()) == set(range(1, 11))
+    spread = make(EnvConfig(id="battery-v0", energy_start_spread=0.5))
+    assert spread.env.start_spread == 0.5
+    from modqn.evaluation.rollouts import bound_env
+
+    assert bound_env(EnvConfig(id="battery-v0", energy_start_spread=0.5)).env == Battery()
+
+
+def test_selected_objectives_cut_the_reward_and_the_spec_in_the_order_given():
+    grid = Grid()
+    params = grid.default_params
+    env = select_objectives(grid, params, ("bl", "tl"))
+    spec = env.spec(params)
+    assert spec.objectives == ("bl", "tl") and spec.reward_low == (-0.01, -0.01)
+    _, state = env.reset(jax.random.key(0), params)
+    for action in (0, 0, 2, 2):
+        _, state, reward, *_ = env.step(None, state, jnp.int32(action), params)
+    np.testing.assert_allclose(reward, [-0.01, 0.99], rtol=1e-6)
+    bound = make(EnvConfig(id="grid-v0", objectives=("tr",)))
+    assert bound.spec.objectives == ("tr",)
+    for wrong in (("o9",), ("tr", "tr")):
+        with pytest.raises(EnvSpecError, match=r"not a set of distinct objectives of grid-v0 \(tl"):
+            make(EnvConfig(id="grid-v0", objectives=wrong))
 
 
 class _WrongReward(Corridor):

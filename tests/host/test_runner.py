@@ -579,3 +579,12 @@ def test_a_second_ctrl_c_is_ignored_while_the_first_is_handled():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
         os.kill(os.getpid(), signal.SIGINT)  # would raise KeyboardInterrupt here otherwise
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_objectives_of_a_gymnasium_env_are_refused_by_name():
+    from modqn.config import EnvConfig
+    from modqn.host.runner import env_spec
+
+    config = Config(env=EnvConfig(id="deep-sea-treasure-v0", objectives=("treasure",)))
+    with pytest.raises(ConfigError, match="env.objectives: selects objectives of JAX env"):
+        env_spec(config)

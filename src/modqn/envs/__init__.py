@@ -23,6 +23,7 @@ def _make_cleaner(env_config):
             max_steps=env_config.max_steps or params.max_steps,
             min_chargers=env_config.min_chargers,
             max_chargers=env_config.max_chargers,
+            energy_start_spread=env_config.energy_start_spread,
         )
     return Cleaner(), params
 
@@ -33,6 +34,7 @@ def _register_builtin() -> None:
     register("cleaner-v0", _make_cleaner)
     register("corridor-v0", toy.make_corridor)
     register("grid-v0", toy.make_grid)
+    register("battery-v0", toy.make_battery)
 
 
 _register_builtin()

@@ -127,6 +127,11 @@ def make(env_config: Any) -> BoundEnv:
             f"{', '.join(registered())}); Gymnasium ids train through the host loop"
         )
     env, params = factory(env_config)
+    objectives = tuple(getattr(env_config, "objectives", ()))
+    if objectives:
+        from modqn.envs.wrappers import select_objectives
+
+        env = select_objectives(env, params, objectives)
     key = (factory, env_config)
     try:
         checked = key in _CHECKED

@@ -63,9 +63,10 @@ class _Carry(NamedTuple):
 
 @functools.lru_cache(maxsize=16)
 def bound_env(env_config: EnvConfig) -> BoundEnv:
-    """The JAX environment of `env_config`, made once, so that jitted programs keyed on it
-    are compiled once."""
-    return make_env(env_config)
+    """The JAX environment that evaluates runs of `env_config` (`EnvConfig.for_evaluation`:
+    episodes start as the paper's), made once, so that jitted programs keyed on it are
+    compiled once."""
+    return make_env(env_config.for_evaluation())
 
 
 def episode_keys(eval_seed: int, episodes: int, first: int = 0) -> tuple[jax.Array, jax.Array]:

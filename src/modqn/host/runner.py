@@ -22,6 +22,7 @@ from modqn.config import (
     ConfigError,
     EvalConfig,
 )
+from modqn.constraints import require
 from modqn.envs import EnvSpec, is_jax_env
 from modqn.envs import make as make_env
 from modqn.host import checkpoint as ckpt
@@ -58,6 +59,12 @@ def env_spec(config: Config) -> EnvSpec:
     if is_jax_env(config.env.id):
         return make_env(config.env).spec
     from modqn.host.gym_loop import gym_spec
+
+    require(
+        not config.env.objectives,
+        "env.objectives",
+        f"selects objectives of JAX environments only, not of {config.env.id!r}",
+    )
 
     return gym_spec(config.env.id, config.env.max_steps)
 

@@ -130,3 +130,24 @@ def test_make_state_rejects_malformed_input(kwargs, message):
     args = {"obstacles": [], "chargers": [], "dirt": FAR_DIRT, "agent_pos": [0.0, 0.0]}
     with pytest.raises(ValueError, match=message):
         make_state(**{**args, **kwargs})
+
+
+def test_exploring_starts_spread_the_energy_and_leave_the_layout_alone():
+    full = _many(SOME)
+    spread = _many(SOME, EnvParams(energy_start_spread=0.9))
+    np.testing.assert_array_equal(np.asarray(full.energy), 1.0)
+    energy = np.asarray(spread.energy)
+    assert energy.min() > 0.1 - 1e-6 and energy.max() <= 1.0
+    # uniform on [0.1, 1]: every tenth of the range is drawn, about SOME / 9 times each
+    counts = np.histogram(energy, bins=9, range=(0.1, 1.0))[0]
+    assert counts.min() > SOME / 9 / 2
+    for name in ("dirt", "agent_pos", "chargers", "charger_mask", "solids", "solid_mask"):
+        np.testing.assert_array_equal(getattr(full, name), getattr(spread, name))
+
+
+def test_a_spread_that_empties_the_battery_is_refused_by_name():
+    from modqn.constraints import ConfigError
+    from modqn.envs.cleaner.types import check_rules
+
+    with pytest.raises(ConfigError, match="energy_start_spread: 0.5 would start episodes with"):
+        check_rules(EnvParams(energy_start=0.5, energy_start_spread=0.5))

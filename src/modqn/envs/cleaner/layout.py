@@ -181,9 +181,18 @@ def reset_layout(key: jax.Array, params: EnvParams, needed: jax.Array | bool = T
         dirt=points[1:],
         agent_pos=points[0],
         agent_angle=jnp.float32(0.0),
-        energy=jnp.asarray(params.energy_start, jnp.float32),
+        energy=_start_energy(key, params),
         time=jnp.int32(0),
     )
+
+
+def _start_energy(key: jax.Array, params: EnvParams) -> jax.Array:
+    """energy_start, less energy_start_spread times u ~ U[0, 1) (exploring starts). Its key is
+    folded off the layout's, so the layout does not depend on the spread; a spread of 0 gives
+    energy_start exactly."""
+    u = jax.random.uniform(jax.random.fold_in(key, 1))
+    start = jnp.asarray(params.energy_start, jnp.float32)
+    return start - jnp.asarray(params.energy_start_spread, jnp.float32) * u
 
 
 def reset_state(key: jax.Array, params: EnvParams) -> EnvState:

@@ -48,6 +48,9 @@ class EnvParams:
     """Coulomb friction coefficient when sliding along a wall or obstacle."""
     energy_start: Annotated[float, at.Interval(gt=0, le=1)] = 1.0
     """Energy at the start of an episode, in (0, 1]; charging fills up to 1 whatever it is."""
+    energy_start_spread: Annotated[float, at.Interval(ge=0, lt=1)] = 0.0
+    """Exploring starts: an episode starts with energy uniform in
+    [energy_start - energy_start_spread, energy_start] (0: always energy_start)."""
     energy_step: NonNegativeFloat = 0.001
     """Energy spent every step."""
     charge_rate: Probability = 0.1
@@ -111,6 +114,12 @@ def check_rules(params: EnvParams) -> None:
     use: a value outside the bounds its type declares, or a count range whose minimum exceeds
     its maximum."""
     check_fields(params)
+    require(
+        params.energy_start - params.energy_start_spread > 0,
+        "energy_start_spread",
+        f"{params.energy_start_spread} would start episodes with no energy (energy_start "
+        f"{params.energy_start})",
+    )
     for name in ("obstacles", "chargers"):
         check_count_range(params, name)
 
