@@ -20,11 +20,16 @@ def __getattr__(name: str):
 
 
 def _register_envs() -> None:
-    """Register cleaner-v0 and cleaner-sum-v0 with Gymnasium (entry points load lazily)."""
+    """Register cleaner-v0, cleaner-sum-v0 and the JAX ports of MO-Gymnasium's benchmarks
+    (`modqn.envs.ports`) with Gymnasium (entry points load lazily)."""
     try:
         from gymnasium.envs.registration import register, registry
     except ImportError:  # Gymnasium is a dependency; stay importable without it all the same
         return
+    from modqn.envs.ports import PORTS, register_gymnasium
+
+    for port in PORTS:
+        register_gymnasium(port)
     specs = (
         # A vector reward: Gymnasium's passive checker expects a scalar, as in MO-Gymnasium.
         ("cleaner-v0", "CleanerEnv", "CleanerVectorEnv", True),

@@ -2,7 +2,9 @@
 
 Cleaner lives in `modqn.envs.cleaner` (its own package, split by concern); the toy environments in
 `modqn.envs.toy`; JAX ports of MO-Gymnasium's benchmarks in `modqn.envs.deep_sea_treasure` and
-`modqn.envs.mountain_car`. `make(env_config)` builds a registered one.
+`modqn.envs.mountain_car`, listed in `modqn.envs.ports`, with Gymnasium adapters for any of them
+(`modqn.envs.gym_adapter`, `modqn.envs.gym_vector_adapter`). `make(env_config)` builds a
+registered one.
 """
 
 from modqn.envs.protocol import (
@@ -29,16 +31,15 @@ def _make_cleaner(env_config):
 
 
 def _register_builtin() -> None:
-    from modqn.envs import deep_sea_treasure, mountain_car, toy
+    from modqn.envs.ports import PORTS
+    from modqn.envs.registry import ByName
 
     register("cleaner-v0", _make_cleaner)
-    register("corridor-v0", toy.make_corridor)
-    register("grid-v0", toy.make_grid)
+    register("corridor-v0", ByName("modqn.envs.toy:make_corridor"))
+    register("grid-v0", ByName("modqn.envs.toy:make_grid"))
     # MO-Gymnasium's benchmarks ported to JAX; their own ids stay MO-Gymnasium's, host loop.
-    register("deep-sea-treasure-jax-v0", deep_sea_treasure.make_convex)
-    register("deep-sea-treasure-concave-jax-v0", deep_sea_treasure.make_concave)
-    register("deep-sea-treasure-mirrored-jax-v0", deep_sea_treasure.make_mirrored)
-    register("mo-mountaincar-jax-v0", mountain_car.make_mountain_car)
+    for port in PORTS:
+        register(port.jax_id, ByName(port.factory))
 
 
 _register_builtin()

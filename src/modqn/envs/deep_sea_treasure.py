@@ -137,6 +137,14 @@ class DeepSeaTreasure:
         obs = position.astype(jnp.float32)
         return obs * 0.1 if self.float_state else obs
 
+    def observe(self, state: DSTState) -> jax.Array:
+        """The observation of `state` (a given start: the Gymnasium adapter's reset option)."""
+        return self._obs(state.position)
+
+    def make_state(self, position, time=0) -> DSTState:
+        """The state of a submarine at (row, column) `position` after `time` steps."""
+        return DSTState(jnp.asarray(position, jnp.int32), jnp.asarray(time, jnp.int32))
+
     def reset(self, key: jax.Array, params: DSTParams) -> tuple[jax.Array, DSTState]:
         del key
         state = DSTState(jnp.array(_STARTS[self.variant], jnp.int32), jnp.int32(0))

@@ -121,6 +121,10 @@ class MountainCar:
         )
         return _obs(state), state
 
+    def observe(self, state: MountainCarState) -> jax.Array:
+        """The observation of `state` (a given start: the Gymnasium adapter's reset option)."""
+        return _obs(state)
+
     def step(self, key: jax.Array, state: MountainCarState, action: jax.Array, params):
         del key
         p = params

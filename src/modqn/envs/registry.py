@@ -50,6 +50,20 @@ class Fixed:
         return self.env, self.params
 
 
+@dataclasses.dataclass(frozen=True)
+class ByName:
+    """The factory `package.module:function`, imported on its first call: registering an id
+    imports nothing, so `import modqn` (which registers the Gymnasium ids) stays light."""
+
+    target: str
+
+    def __call__(self, env_config: Any) -> tuple[Any, Any]:
+        module_name, sep, attribute = self.target.partition(":")
+        if not sep:
+            raise EnvSpecError(f"factory {self.target!r}: expected 'package.module:function'")
+        return getattr(importlib.import_module(module_name), attribute)(env_config)
+
+
 def registered() -> tuple[str, ...]:
     return tuple(sorted(_JAX_ENVS))
 
