@@ -32,7 +32,7 @@ COMMANDS = {
     "reproduce": "the paper's experiment: train both variants, evaluate, write tables and plots",
     "render": "write an episode video with the map, the agent's view and live decision values",
     "play": "a live window where you change the priorities while the agent runs",
-    "bench": "speed benchmarks: `modqn bench env` or `modqn bench train`",
+    "bench": "speed benchmarks: `modqn bench env`, `modqn bench train` or `modqn bench ports`",
 }
 
 
@@ -162,8 +162,12 @@ class PlayArgs:
 class BenchArgs:
     """Speed benchmarks (figures are measured on this machine, now)."""
 
-    what: tyro.conf.Positional[Literal["env", "train"]]
-    """env: environment steps per second; train: update, acting and whole-loop speed."""
+    what: tyro.conf.Positional[Literal["env", "train", "ports"]]
+    """env: environment steps per second (Cleaner's and the JAX ports'); train: update, acting
+    and whole-loop speed; ports: each JAX port's env and MODQN-DV whole-loop speed beside
+    MO-Gymnasium's env and the host loop."""
+    ports: tuple[str, ...] = ()
+    """MO-Gymnasium ids whose JAX ports `env` and `ports` measure (default: every port)."""
     json: bool = False
     """Print one JSON object."""
     padding: Padding = "VALID"
@@ -307,7 +311,13 @@ def _bench(argv: list[str]) -> None:
     if args.what == "env":
         from modqn.apps.bench.env_bench import run_env_bench
 
-        run_env_bench(json=args.json)
+        run_env_bench(json=args.json, ports=args.ports)
+    elif args.what == "ports":
+        from modqn.apps.bench.ports_bench import run_ports_bench
+
+        rows = run_ports_bench(args.ports, say=(lambda *a: None) if args.json else print)
+        if args.json:
+            print(json.dumps(rows))
     else:
         from modqn.apps.bench.train_bench import run_train_bench
 

@@ -190,6 +190,7 @@ def run_env_bench(
     gym_vector_envs: int = 1024,
     repeats: int = 3,
     max_seconds: float = 60.0,
+    ports: Sequence[str] = (),
 ) -> dict:
     """Measure Cleaner's speed with observations rendered; return (and print) the figures.
 
@@ -197,7 +198,9 @@ def run_env_bench(
     `lax.scan` of `steps` steps with random
     actions and resets, for each of `batch_sizes` in increasing order; past 1024 envs it stops
     once a larger batch gains less than 10%, and skips a batch whose one rollout would take
-    over `max_seconds` at the best rate so far. Gymnasium: one `cleaner-v0` from Python, and
+    over `max_seconds` at the best rate so far. The JAX ports of `ports` (MO-Gymnasium ids,
+    default all): batched at 1 and 1,024 copies beside one MO-Gymnasium env
+    (`modqn.apps.bench.ports_bench`). Gymnasium: one `cleaner-v0` from Python, and
     `gymnasium.make_vec("cleaner-v0", num_envs=gym_vector_envs)` (`modqn.envs.cleaner.gym_vector`).
     Returns `{"batched": [{"num_envs": N, "steps_per_s": X, ...}, ...], "gymnasium":
     {"steps_per_s": Y, ...}, ...}` with the machine's details. With `json=True` it prints that
@@ -224,8 +227,12 @@ def run_env_bench(
     say(f"gymnasium one env      {gym['steps_per_s']:>12,.0f} steps/s")
     vector = bench_gymnasium_vector(gym_vector_envs)
     say(f"gymnasium make_vec({gym_vector_envs}) {vector['steps_per_s']:>10,.0f} steps/s")
+    from modqn.apps.bench.ports_bench import run_ports_bench
+
+    port_rows = run_ports_bench(ports, loops=False, say=say)
     result = {
         "batched": batched,
+        "ports": port_rows,
         "gymnasium": gym,
         "gymnasium_vector": vector,
         "skipped_num_envs": skipped,
