@@ -46,6 +46,27 @@ def test_figure_labels_name_each_environments_objectives():
     assert compare.objective_names("minecart-v0", 3) == ["ore1", "ore2", "fuel"]
 
 
+def test_modqn_trains_on_the_jax_port_where_one_exists_and_the_baselines_do_not():
+    from modqn.envs.ports import PORTS
+
+    assert compare.modqn_env_id("deep-sea-treasure-v0") == "deep-sea-treasure-jax-v0"
+    assert compare.modqn_env_id("cleaner-v0") == "cleaner-v0"  # a JAX env already
+    for port in PORTS:
+        assert compare.modqn_env_id(port.gym_id) == port.jax_id
+    unported = [
+        e.id
+        for p in compare.PRESETS.values()
+        for e in p.envs
+        if e.id not in {port.gym_id for port in PORTS}
+    ]
+    assert all(compare.modqn_env_id(i) == i for i in unported)
+    preset = compare.PRESETS["small"]
+    setup = preset.envs[0]
+    config = compare.modqn_config(setup, preset, 5_000, decision_values=True)
+    assert (setup.id, config.env.id) == ("deep-sea-treasure-v0", "deep-sea-treasure-jax-v0")
+    assert compare.make_env(setup).unwrapped.spec.id == "deep-sea-treasure-v0"
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     pytest.importorskip("morl_baselines", reason="the optional extra: " + compare.INSTALL)

@@ -6,6 +6,8 @@ evaluation episodes (the same reset seeds) under the same weight vectors through
 `modqn.load`'s policy share). Hypervolume, expected utility and IGD are MORL-Baselines' own
 (`morl_baselines.common.performance_indicators`), computed as its `log_all_multi_policy_metrics`
 does: on the Pareto-filtered discounted returns, with one reference point per environment.
+MODQN(-DV) trains on the JAX port of an MO-Gymnasium env where one exists (`modqn_env_id`),
+the baselines on MO-Gymnasium's env; all are evaluated on MO-Gymnasium's.
 
 MORL-Baselines and PyTorch are the optional extra `compare` (`INSTALL`); modqn imports neither.
 """
@@ -272,9 +274,20 @@ def indicators(points: np.ndarray, weights, setup: EnvSetup, preset: Preset, fro
     return out
 
 
+def modqn_env_id(env_id: str) -> str:
+    """The id MODQN(-DV) trains on: the JAX port of MO-Gymnasium's `env_id` where one exists
+    (`modqn.envs.ports`), so that its whole loop is one jitted program; else `env_id`, through
+    the host loop. The baselines and every evaluation stay on `env_id` itself."""
+    from modqn.envs.ports import port_of
+
+    port = port_of(env_id)
+    return env_id if port is None else port.jax_id
+
+
 def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: bool):
-    """MODQN(-DV) on `setup`: the quick preset with the shared budget, discount and exploration
-    schedule (1 to 0.05 over half the budget); vector envs use its MLP torso."""
+    """MODQN(-DV) on `setup` (its JAX port where one exists: `modqn_env_id`): the quick preset
+    with the shared budget, discount and exploration schedule (1 to 0.05 over half the
+    budget); vector envs use its MLP torso."""
     from modqn.config import Config
 
     base = Config.quick()
@@ -293,7 +306,7 @@ def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: b
         decision_values=decision_values,
         best_window=min(base.train.best_window, 10) if steps < 10_000 else base.train.best_window,
     )
-    env = dataclasses.replace(base.env, id=setup.id)
+    env = dataclasses.replace(base.env, id=modqn_env_id(setup.id))
     return base.replace(env=env, train=train)
 
 
@@ -375,7 +388,8 @@ def train_baseline(name: str, setup: EnvSetup, preset: Preset, steps: int, seed:
 
 
 def train_modqn(name: str, setup: EnvSetup, preset: Preset, steps: int, seed: int, out: Path):
-    """Train MODQN-DV or MODQN with `modqn.train`; (policy at the last params, curve, wall s)."""
+    """Train MODQN-DV or MODQN with `modqn.train` on `modqn_env_id(setup.id)`; (policy at
+    the last params, curve, wall s, steps)."""
     import csv
 
     import modqn
@@ -383,7 +397,7 @@ def train_modqn(name: str, setup: EnvSetup, preset: Preset, steps: int, seed: in
     config = modqn_config(setup, preset, steps, decision_values=name == "MODQN-DV")
     folder = out / "runs" / f"{setup.id}-{name}-seed{seed}"
     start = time.perf_counter()
-    run = modqn.train(config, env=setup.id, out=folder, seeds=1, seed=seed, force=True)
+    run = modqn.train(config, env=config.env.id, out=folder, seeds=1, seed=seed, force=True)
     wall = time.perf_counter() - start
     # The last params, as the baselines are evaluated: "best" would select on training returns.
     policy = modqn.load(run.path, which="last")
@@ -454,6 +468,7 @@ def run_comparison(
                 run = {
                     "algorithm": name,
                     "seed": seed,
+                    "trained_on": modqn_env_id(setup.id) if name.startswith("MODQN") else setup.id,
                     "env_steps": int(done),
                     "train_seconds": wall,
                     "steps_per_second": done / wall,
@@ -682,5 +697,6 @@ __all__ = [
     "cleaner_buffer_size",
     "evaluate_policy",
     "main",
+    "modqn_env_id",
     "run_comparison",
 ]
