@@ -104,7 +104,7 @@ def bench_mo_gymnasium(port: Port, steps: int = 3000, repeats: int = 3) -> dict:
     return {"steps_per_s": max(rates), "all_steps_per_s": rates}
 
 
-def loop_config(env_id: str, steps: int) -> Config:
+def loop_config(env_id: str, steps: int, rounds: int = 3) -> Config:
     """MODQN-DV at the quick preset's learner (its MLP torso on vector observations) on
     `env_id`, in chunks of `steps`, learning from the first step on: the loop both sides time."""
     base = Config.quick()
@@ -112,34 +112,56 @@ def loop_config(env_id: str, steps: int) -> Config:
         base.train,
         learning_starts=0,
         chunk_steps=steps,
-        total_steps=3 * steps,
+        total_steps=(rounds + 1) * steps,
         replay_size=steps,
         decision_values=True,
     )
     return base.replace(env=dataclasses.replace(base.env, id=env_id), train=train)
 
 
-def jitted_loop_steps_per_s(port: Port, steps: int) -> float:
-    """One seed's whole jitted loop on the port: env steps per second of its second chunk."""
-    from modqn.apps.bench.train_bench import loop_timer
-
-    config = loop_config(port.jax_id, steps)
-    return loop_timer(config, steps)()
-
-
-def host_loop_steps_per_s(port: Port, steps: int) -> float:
-    """One seed's host loop on the MO-Gymnasium env: env steps per second of its second chunk."""
+def host_loop_timer(port: Port, steps: int, rounds: int = 3):
+    """One seed's host loop on the MO-Gymnasium env, compiled and its memory filled by a first
+    chunk; returns a function that times the next chunk in env steps per second."""
     from modqn.agent.loop import seed_keys
     from modqn.host.gym_loop import host_trainer
 
-    init, run_chunk = host_trainer(loop_config(port.gym_id, steps))
+    init, run_chunk = host_trainer(loop_config(port.gym_id, steps, rounds))
     state = init(seed_keys(0, 1))
-    state, _ = run_chunk(state, 0)  # compiles, fills the memory
+    state, _ = run_chunk(state, 0)
     jax.block_until_ready(state)
-    start = time.perf_counter()
-    state, _ = run_chunk(state, steps)
-    jax.block_until_ready(state)
-    return steps / (time.perf_counter() - start)
+    t = steps
+
+    def timed() -> float:
+        nonlocal state, t
+        start = time.perf_counter()
+        state, _ = run_chunk(state, t)
+        jax.block_until_ready(state)
+        t += steps
+        return steps / (time.perf_counter() - start)
+
+    return timed
+
+
+def loop_rates(port: Port, steps: int = 1000, rounds: int = 3) -> dict:
+    """MODQN-DV's whole loop, one seed: jitted on the port (`train_bench.loop_timer`) and the
+    host loop on MO-Gymnasium's env, both compiled first, then timed a chunk of `steps` each
+    in turn for `rounds` rounds (the machine's load hits both alike); the best of each."""
+    from modqn.apps.bench.train_bench import loop_timer
+
+    jitted = loop_timer(loop_config(port.jax_id, steps, rounds), steps)
+    host = host_loop_timer(port, steps, rounds)
+    rates: dict[str, list[float]] = {"jitted": [], "host": []}
+    for _ in range(rounds):
+        rates["jitted"].append(jitted())
+        rates["host"].append(host())
+    best = {k: max(v) for k, v in rates.items()}
+    return {
+        "jitted_loop_steps_per_s": best["jitted"],
+        "host_loop_steps_per_s": best["host"],
+        "loop_ratio": best["jitted"] / best["host"],
+        "all_jitted_steps_per_s": rates["jitted"],
+        "all_host_steps_per_s": rates["host"],
+    }
 
 
 def run_ports_bench(
@@ -150,7 +172,8 @@ def run_ports_bench(
     say=print,
 ) -> list[dict]:
     """Per port (of `gym_ids`, default all): batched steps/s at each of `batch_sizes` and
-    MO-Gymnasium's single env, and with `loops` the two whole loops and their ratio."""
+    MO-Gymnasium's single env, and with `loops` the two whole loops and their ratio
+    (`loop_rates`)."""
     rows = []
     for port in ports_named(gym_ids):
         batched = [bench_batched(port, n) for n in batch_sizes]
@@ -168,9 +191,7 @@ def run_ports_bench(
             f"{gym['steps_per_s']:,.0f} steps/s"
         )
         if loops:
-            row["jitted_loop_steps_per_s"] = jitted_loop_steps_per_s(port, loop_steps)
-            row["host_loop_steps_per_s"] = host_loop_steps_per_s(port, loop_steps)
-            row["loop_ratio"] = row["jitted_loop_steps_per_s"] / row["host_loop_steps_per_s"]
+            row.update(loop_rates(port, loop_steps))
             say(
                 f"  MODQN-DV whole loop: jitted {row['jitted_loop_steps_per_s']:,.0f}, host "
                 f"{row['host_loop_steps_per_s']:,.0f} env steps/s ({row['loop_ratio']:.1f}x)"
