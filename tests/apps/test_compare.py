@@ -64,6 +64,10 @@ def test_modqn_trains_on_the_jax_port_where_one_exists_and_the_baselines_do_not(
     setup = preset.envs[0]
     config = compare.modqn_config(setup, preset, 5_000, decision_values=True)
     assert (setup.id, config.env.id) == ("deep-sea-treasure-v0", "deep-sea-treasure-jax-v0")
+    assert config.train.chunk_steps == 500  # ten chunks on a port, 100 steps elsewhere
+    cleaner = compare.PRESETS["cleaner-small"]
+    own = compare.modqn_config(cleaner.envs[0], cleaner, 5_000, decision_values=True)
+    assert (own.env.id, own.train.chunk_steps) == ("cleaner-v0", 100)
     assert compare.make_env(setup).unwrapped.spec.id == "deep-sea-treasure-v0"
 
 

@@ -291,7 +291,11 @@ def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: b
     from modqn.config import Config
 
     base = Config.quick()
-    chunk = steps // 10 if steps >= 10_000 else 100
+    env_id = modqn_env_id(setup.id)
+    # On a port the whole loop is one program and each chunk's end (a checkpoint, the logs)
+    # is most of a small budget's time: 0.6 s each, 50 of them at 5,000 steps in chunks of 100.
+    on_port = env_id != setup.id
+    chunk = steps // 10 if steps >= 10_000 or on_port else 100
     train = dataclasses.replace(
         base.train,
         total_steps=steps,
@@ -306,7 +310,7 @@ def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: b
         decision_values=decision_values,
         best_window=min(base.train.best_window, 10) if steps < 10_000 else base.train.best_window,
     )
-    env = dataclasses.replace(base.env, id=modqn_env_id(setup.id))
+    env = dataclasses.replace(base.env, id=env_id)
     return base.replace(env=env, train=train)
 
 
