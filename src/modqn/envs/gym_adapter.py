@@ -17,14 +17,6 @@ from modqn.envs import registry
 from modqn.envs.protocol import EnvSpec
 
 
-@dataclasses.dataclass(frozen=True)
-class _Id:
-    """The part of a run's `EnvConfig` the registered ports read: their id and episode limit."""
-
-    id: str
-    max_steps: int | None = None
-
-
 def resolve(env_id: str | None, env: Any, params: Any, overrides: dict[str, Any]):
     """(env, params, spec): the registered JAX environment `env_id`, or `env` itself, with
     `params` (default the registered or the env's own) and single fields overridden by
@@ -32,7 +24,9 @@ def resolve(env_id: str | None, env: Any, params: Any, overrides: dict[str, Any]
     if (env_id is None) == (env is None):
         raise TypeError("give either env_id (a registered JAX environment) or env, not both")
     if env is None:
-        bound = registry.make(_Id(env_id))
+        from modqn.config import EnvConfig
+
+        bound = registry.make(EnvConfig(id=env_id))
         env, params = bound.env, bound.params if params is None else params
     params = env.default_params if params is None else params
     fields = {f.name for f in dataclasses.fields(params)}
