@@ -33,6 +33,10 @@ def _register_builtin() -> None:
     register("cleaner-v0", _make_cleaner)
     register("corridor-v0", toy.make_corridor)
     register("grid-v0", toy.make_grid)
+    from modqn.envs import minecart
+
+    register("minecart-jax-v0", minecart.make_minecart)
+    register("minecart-deterministic-jax-v0", minecart.make_minecart_deterministic)
 
 
 _register_builtin()
