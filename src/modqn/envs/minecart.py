@@ -172,11 +172,19 @@ class Minecart:
         self, key: jax.Array, state: MinecartState, action: jax.Array, params: MinecartParams
     ) -> tuple[jax.Array, MinecartState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
         """One step of `frame_skip` frames, without reset: (obs [7], state, reward [3],
-        terminated, truncated, info). As in MO-Gymnasium, the frame after the one that brings
-        the cart home still applies the action (turn, speed, mining), then the step stops."""
-        action = jnp.asarray(action, jnp.int32)
+        terminated, truncated, info); `key` draws the ore (`step_with_draws`)."""
         shape = (self.frame_skip, *params.ore_mean.shape[1:])
         draws = jax.random.normal(key, shape, params.ore_mean.dtype)
+        return self.step_with_draws(draws, state, action, params)
+
+    def step_with_draws(
+        self, draws: jax.Array, state: MinecartState, action: jax.Array, params: MinecartParams
+    ) -> tuple[jax.Array, MinecartState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
+        """`step` with its standard normal draws given, [frame_skip, K]: a frame that mines
+        takes max(0, mean + std * draw) of each ore, as scipy's `norm(mean, std).rvs()` in
+        MO-Gymnasium. As there, the frame after the one that brings the cart home still
+        applies the action (turn, speed, mining), then the step stops."""
+        action = jnp.asarray(action, jnp.int32)
         sold = jnp.zeros_like(state.content)
         stopped = jnp.bool_(False)
         for frame in range(self.frame_skip):
@@ -233,7 +241,7 @@ def _mine(state: MinecartState, draw: jax.Array, params: MinecartParams) -> jax.
     distance = _norm(params.mine_position - state.position)
     closest = jnp.argmin(distance)
     mineable = (state.speed < EPS_SPEED) & (distance[closest] <= MINE_RADIUS)
-    mined = jnp.maximum(0.0, params.ore_mean[closest] + params.ore_std[closest] * draw)
+    mined = jnp.maximum(0.0, draw * params.ore_std[closest] + params.ore_mean[closest])
     free = params.capacity - jnp.sum(state.content)
     total = jnp.sum(mined)
     mined = jnp.where(total > free, mined * (free / total), mined)
