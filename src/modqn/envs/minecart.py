@@ -139,11 +139,15 @@ class Minecart:
     def default_params(self) -> MinecartParams:
         return minecart_params(self.deterministic)
 
+    @property
+    def env_id(self) -> str:
+        return IDS[self.deterministic]
+
     def spec(self, params: MinecartParams) -> EnvSpec:
         ores = int(np.shape(params.ore_mean)[1])
         capacity = float(params.capacity)
         return EnvSpec(
-            id=IDS[self.deterministic],
+            id=self.env_id,
             observation_shape=(5 + ores,),
             observation_dtype="float32",
             num_actions=NUM_ACTIONS,
@@ -154,18 +158,49 @@ class Minecart:
             max_episode_steps=int(params.max_steps),
         )
 
+    def observation_bounds(self, params: MinecartParams) -> tuple[np.ndarray, np.ndarray]:
+        """MO-Gymnasium's observation Box, -1 to 1 in each entry (the Gymnasium adapter's)."""
+        size = 5 + int(np.shape(params.ore_mean)[1])
+        return -np.ones(size, np.float32), np.ones(size, np.float32)
+
+    def observe(self, state: MinecartState, params: MinecartParams | None = None) -> jax.Array:
+        """The observation of `state` (a given start: the Gymnasium adapter's reset option);
+        `params` default to this variant's own (only their capacity is read)."""
+        return observation(state, self.default_params if params is None else params)
+
+    def make_state(
+        self,
+        position,
+        speed=0.0,
+        angle=START_ANGLE,
+        content=None,
+        departed=None,
+        time=0,
+        params: MinecartParams | None = None,
+    ) -> MinecartState:
+        """The state of a cart at `position` with `speed`, heading `angle` (whole degrees),
+        holding `content` (default none), after `time` steps, in the params' dtype.
+        `departed` (whether it has left the base) defaults to whether it is outside it."""
+        params = self.default_params if params is None else params
+        dtype = params.ore_mean.dtype
+        position = jnp.asarray(position, dtype)
+        if content is None:
+            content = jnp.zeros(params.ore_mean.shape[1], dtype)
+        if departed is None:
+            departed = _norm(position) >= BASE_RADIUS
+        return MinecartState(
+            position=position,
+            speed=jnp.asarray(speed, dtype),
+            angle=jnp.asarray(angle, jnp.int32),
+            content=jnp.asarray(content, dtype),
+            departed=jnp.asarray(departed, jnp.bool_),
+            end=jnp.bool_(False),
+            time=jnp.asarray(time, jnp.int32),
+        )
+
     def reset(self, key: jax.Array, params: MinecartParams) -> tuple[jax.Array, MinecartState]:
         del key  # the start is fixed; the mines are the params'
-        dtype = params.ore_mean.dtype
-        state = MinecartState(
-            position=jnp.zeros(2, dtype),
-            speed=jnp.zeros((), dtype),
-            angle=jnp.int32(START_ANGLE),
-            content=jnp.zeros(params.ore_mean.shape[1], dtype),
-            departed=jnp.bool_(False),
-            end=jnp.bool_(False),
-            time=jnp.int32(0),
-        )
+        state = self.make_state(jnp.zeros(2), departed=False, params=params)
         return observation(state, params), state
 
     def step(
@@ -203,8 +238,8 @@ class Minecart:
     def pareto_front(self, gamma: float, symmetric: bool = True) -> list[np.ndarray]:
         """MO-Gymnasium's approximate Pareto front of discounted returns for this variant
         (`Minecart.pareto_front`, host-side, computed by MO-Gymnasium on its own env)."""
-        import mo_gymnasium  # noqa: F401  (registers its ids)
         import gymnasium
+        import mo_gymnasium  # noqa: F401  (registers its ids)
 
         gym_id = "minecart-deterministic-v0" if self.deterministic else "minecart-v0"
         env = gymnasium.make(gym_id, frame_skip=self.frame_skip)
