@@ -90,6 +90,8 @@ class MinecartParams:
 
 @struct.dataclass
 class MinecartState:
+    """The cart: MO-Gymnasium's `Cart` fields, its env's `end`, and the step count."""
+
     position: jax.Array  # [2] float, the params' dtype
     speed: jax.Array  # []
     angle: jax.Array  # [] int32, degrees; only rotations wrap it to [0, 360), as in MO-Gymnasium
@@ -120,16 +122,37 @@ def minecart_params(
 class Minecart:
     """Minecart (Abels et al. 2019, MO-Gymnasium's port of it), stateless and jittable.
 
-    The cart starts at home, the top-left corner (0, 0) of the unit square, heading 45 degrees.
-    Actions: 0 mine, 1 left, 2 right, 3 accelerate, 4 brake, 5 none, each repeated for
-    `frame_skip` frames (MO-Gymnasium's default incremental frame skip). Mining at rest within
-    MINE_RADIUS of the closest mine draws max(0, normal(mean, std)) of each ore per frame,
-    scaled to the room left in the cart. Observation float32 [7]: x, y, speed, sin and cos of the
-    heading, each ore's content / capacity. Reward float32 [3]: ore 1 and ore 2 sold when the
-    cart comes back home (sparse), fuel (dense, -0.02 a step, -0.12 accelerating, -0.22 mining).
-    The episode terminates when the cart re-enters the base (radius BASE_RADIUS) after leaving
-    it; it is truncated after `max_steps` steps. Where MO-Gymnasium's float64 physics differ
-    from these float32 ones, tests/envs/test_minecart.py states the tolerance.
+    ## Description
+    A cart drives from home to five mines, mines two ores and brings them home to sell,
+    spending fuel on the way. `deterministic` picks `minecart-deterministic-v0` (each mine
+    gives its mean); `frame_skip` (default 4) repeats each action frame by frame, as
+    MO-Gymnasium's default incremental frame skip.
+
+    ## Observation Space
+    float32 [7], in [-1, 1] as MO-Gymnasium's Box: x, y (home is the corner (0, 0)), speed,
+    sin and cos of the heading, each ore's content / capacity.
+
+    ## Action Space
+    0 mine, 1 left (-10 degrees a frame), 2 right, 3 accelerate, 4 brake, 5 none. Mining at rest
+    within MINE_RADIUS of the closest mine draws max(0, normal(mean, std)) of each ore a frame
+    (`key` draws them), scaled down to the room left in the cart.
+
+    ## Reward Space
+    float32 [3]:
+    - ore 1 sold: the cart's ore 1 when it comes home (sparse)
+    - ore 2 sold: the same for ore 2
+    - fuel: -0.02 a step, -0.12 accelerating, -0.22 mining (dense)
+
+    ## Starting State
+    At home, at rest, heading 45 degrees, empty; the mines are the params'.
+
+    ## Episode Termination
+    Terminated when the cart re-enters the base (radius BASE_RADIUS) after leaving it;
+    truncated after `params.max_steps` steps (1000, MO-Gymnasium's TimeLimit).
+
+    Float64 physics (`minecart_params(dtype=jnp.float64)` under `jax.enable_x64`) are
+    MO-Gymnasium's arithmetic bit for bit; the default float32 ones agree within 1e-6 a step
+    except where the cart grazes a wall (tests/envs/test_minecart.py).
     """
 
     deterministic: bool = struct.field(pytree_node=False, default=False)
