@@ -285,6 +285,9 @@ def test_mining_stops_at_capacity_and_sells_at_home():
     obs, state, reward, terminated, _, _ = env.step(jax.random.key(0), full, ACT_MINE, params)
     np.testing.assert_allclose(state.content, [0.75, 0.75], rtol=1e-6)
     np.testing.assert_allclose(obs[5:], [0.5, 0.5], rtol=1e-6)
+    np.testing.assert_array_equal(env.observe(state), obs)
+    half = np.sqrt(np.float32(0.5))
+    np.testing.assert_array_equal(env.observe(full)[:5], np.float32([0.84, 0.84, 0, half, half]))
     np.testing.assert_allclose(reward, [0.0, 0.0, 4 * (-0.005 - 0.05)], rtol=1e-6)
     assert not terminated
     # Heading home (225 degrees) at full speed from just outside the base.
@@ -399,3 +402,12 @@ def test_the_same_mining_step_draws_by_key():
         ]
         np.testing.assert_array_equal(draws[0], draws[1])
         assert np.array_equal(draws[0], draws[2]) == deterministic
+
+
+def test_bad_frame_skip_and_episode_limit_are_refused_by_name():
+    with pytest.raises(ValueError, match="frame_skip must be at least 1, got 0"):
+        Minecart(frame_skip=0)
+    with pytest.raises(TypeError, match="frame_skip must be an int, got 2.0"):
+        Minecart(frame_skip=2.0)
+    with pytest.raises(ValueError, match="max_steps must be an int of at least 1, got 0"):
+        minecart_params(max_steps=0)

@@ -108,6 +108,10 @@ def minecart_params(
 
     The physics run in `dtype`: float32 by default; float64 (under `jax.enable_x64`) is
     MO-Gymnasium's own arithmetic, step for step (tests/envs/test_minecart.py)."""
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or max_steps < 1:
+        raise ValueError(
+            f"minecart_params: max_steps must be an int of at least 1, got {max_steps!r}"
+        )
     stds = [[0.0 if deterministic else s for _, s in ores] for _, ores in MINES]
     return MinecartParams(
         mine_position=jnp.array([pos for pos, _ in MINES], dtype),
@@ -157,6 +161,12 @@ class Minecart:
 
     deterministic: bool = struct.field(pytree_node=False, default=False)
     frame_skip: int = struct.field(pytree_node=False, default=4)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.frame_skip, bool) or not isinstance(self.frame_skip, int):
+            raise TypeError(f"Minecart: frame_skip must be an int, got {self.frame_skip!r}")
+        if self.frame_skip < 1:
+            raise ValueError(f"Minecart: frame_skip must be at least 1, got {self.frame_skip}")
 
     @property
     def default_params(self) -> MinecartParams:
