@@ -2,7 +2,7 @@
 
 Cleaner lives in `modqn.envs.cleaner` (its own package, split by concern); the toy environments in
 `modqn.envs.toy`; JAX ports of MO-Gymnasium's benchmarks in `modqn.envs.deep_sea_treasure` and
-`modqn.envs.mountain_car`, listed in `modqn.envs.ports`, with Gymnasium adapters for any of them
+`modqn.envs.mountain_car` and `modqn.envs.minecart`, listed in `modqn.envs.ports`, with Gymnasium adapters for any of them
 (`modqn.envs.gym_adapter`, `modqn.envs.gym_vector_adapter`). `make(env_config)` builds a
 registered one.
 """

@@ -68,6 +68,13 @@ PORTS: tuple[Port, ...] = (
         "modqn.envs.mountain_car:make_mountain_car_timespeed",
         200,
     ),
+    Port("minecart-v0", "minecart-jax-v0", "modqn.envs.minecart:make_minecart", 1000),
+    Port(
+        "minecart-deterministic-v0",
+        "minecart-deterministic-jax-v0",
+        "modqn.envs.minecart:make_minecart_deterministic",
+        1000,
+    ),
 )
 
 
