@@ -4,7 +4,11 @@
 `modqn.load(run_dir)` returns its policy (`modqn.api`).
 """
 
-from modqn import compile_cache
+from modqn import early_stop
+
+early_stop.arm()  # a `modqn` command's process: a stop is honoured while JAX imports, below
+
+from modqn import compile_cache  # noqa: E402
 
 __all__ = ["load", "train"]
 

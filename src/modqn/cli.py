@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from modqn import early_stop
 from modqn.config import (
     Config,
     ConfigError,
@@ -25,6 +26,7 @@ from modqn.config import (
     check_priorities,
     module_sources_arg,
 )
+from modqn.early_stop import reproduce_kept, train_kept
 
 COMMANDS = {
     "train": "train MODQN-DV or MODQN and write a run folder",
@@ -204,6 +206,7 @@ def _train(argv: list[str]) -> None:
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
     )
     from modqn.host.runner import train_run
+    from modqn.host.signals import stopping_on_signals
 
     if args.resume and args.out and args.out.resolve() != args.resume.resolve():
         raise ConfigError(
@@ -211,27 +214,19 @@ def _train(argv: list[str]) -> None:
         )
     out = args.resume or args.out or Path("runs") / f"{config.preset}-{args.variant}"
     try:
-        path = train_run(
-            config,
-            out,
-            seeds=args.seeds,
-            seed=args.seed,
-            resume=args.resume is not None,
-            force=args.force,
-            progress=args.progress,
-            accept_config_changes=args.accept_config_changes,
-        )
+        with stopping_on_signals():  # until here a stop ended the command at once (early_stop)
+            path = train_run(
+                config,
+                out,
+                seeds=args.seeds,
+                seed=args.seed,
+                resume=args.resume is not None,
+                force=args.force,
+                progress=args.progress,
+                accept_config_changes=args.accept_config_changes,
+            )
     except KeyboardInterrupt as stop:
-        from modqn.host.parallel import steps_done
-
-        signum = getattr(stop, "signum", None)
-        if not (Path(out) / "run.json").is_file():  # stopped before the folder became a run
-            raise Interrupted(
-                "nothing of the run was saved: the same command starts it", signum
-            ) from None
-        done = steps_done(Path(out))
-        kept = f"its checkpoint of step {done} is kept" if done else "no checkpoint was complete"
-        raise Interrupted(f"{kept}: continue with modqn train --resume {out}", signum) from None
+        raise Interrupted(train_kept(Path(out)), getattr(stop, "signum", None)) from None
     print(f"run written to {path}")
 
 
@@ -258,24 +253,23 @@ def _evaluate(argv: list[str]) -> None:
 def _reproduce(argv: list[str]) -> None:
     args = tyro.cli(ReproduceArgs, args=argv, prog="modqn reproduce")
     from modqn.apps.reproduce import reproduce
+    from modqn.host.signals import stopping_on_signals
 
     out = args.out or Path("runs") / f"reproduce-{args.preset}"
     try:
-        reproduce(
-            args.preset,
-            seeds=args.seeds,
-            out=out,
-            episodes=args.episodes,
-            progress=args.progress,
-            parallel=args.parallel,
-            decision_value_losses=args.decision_value_losses,
-            steps=args.steps,
-        )
+        with stopping_on_signals():  # until here a stop ended the command at once (early_stop)
+            reproduce(
+                args.preset,
+                seeds=args.seeds,
+                out=out,
+                episodes=args.episodes,
+                progress=args.progress,
+                parallel=args.parallel,
+                decision_value_losses=args.decision_value_losses,
+                steps=args.steps,
+            )
     except KeyboardInterrupt as stop:
-        raise Interrupted(
-            f"the runs' last complete checkpoints are kept: the same command continues ({out})",
-            getattr(stop, "signum", None),
-        ) from None
+        raise Interrupted(reproduce_kept(out), getattr(stop, "signum", None)) from None
 
 
 def _render(argv: list[str]) -> None:
@@ -390,12 +384,10 @@ def main(argv: list[str] | None = None) -> int:
     from modqn.apps.play import PlayError
     from modqn.envs import EnvSpecError
     from modqn.host.checkpoint import RunError, RunWarning
-    from modqn.host.signals import stopping_on_signals
 
     warnings.showwarning, default_show = _one_line_warnings(RunWarning)
     try:
-        with stopping_on_signals():  # SIGTERM and SIGHUP as Ctrl-C; SIGINT also if ignored
-            HANDLERS[command](rest)
+        HANDLERS[command](rest)
     except (ConfigError, EnvSpecError, RunError, PlayError, WorkerError) as error:
         print(f"modqn {command}: error: {error}", file=sys.stderr)
         return 2
@@ -409,11 +401,13 @@ def main(argv: list[str] | None = None) -> int:
 
         from modqn.host.signals import sigint_ignored
 
-        said = f"; {interrupted}" if isinstance(interrupted, Interrupted) else ""
+        said = str(interrupted) if isinstance(interrupted, Interrupted) else None
         signum = getattr(interrupted, "signum", None) or signal.SIGINT
-        by = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
+        if early_stop.armed():  # the command's own process, which ends next: one message
+            for stop in early_stop.STOP_SIGNALS:
+                signal.signal(stop, signal.SIG_IGN)
         with sigint_ignored():  # a second Ctrl-C does not turn the message into a traceback
-            print(f"modqn {command}: interrupted{by}{said}", file=sys.stderr)
+            print(early_stop.interrupted_line(command, signum, said), file=sys.stderr)
         return 128 + signum
     finally:
         warnings.showwarning = default_show

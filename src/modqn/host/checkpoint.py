@@ -41,6 +41,7 @@ import orbax.checkpoint as ocp
 from modqn.config import Config, ConfigError, check_objectives
 from modqn.envs import EnvSpec, EnvSpecError, check_same_learner_view
 from modqn.host.packed import checksums, pack_tree, packed_like, unpack_tree, verify_checksums
+from modqn.host.signals import stops_held
 from modqn.tree import device_of
 
 RUN_FORMAT = "modqn-run"
@@ -270,7 +271,8 @@ class CheckpointStore:
         periodic = {"packed_state": pack_tree(state), "packed_params": pack_tree(params)}
         for manager, items in ((self.best, best), (self.periodic, periodic)):
             try:
-                manager.save(step, args=_save_args(items, meta), force=True)
+                with stops_held():  # Orbax's event loop runs to its end
+                    manager.save(step, args=_save_args(items, meta), force=True)
             except Exception as error:  # noqa: BLE001 - Orbax's, the file system's: one line
                 folder = Path(manager.directory) / str(step)
                 raise RunError(
@@ -291,7 +293,8 @@ class CheckpointStore:
             for name, like in trees.items()
         }
         args["meta"] = ocp.args.JsonRestore()
-        restored = manager.restore(step, args=ocp.args.Composite(**args))
+        with stops_held():  # Orbax's event loop runs to its end
+            restored = manager.restore(step, args=ocp.args.Composite(**args))
         saved_meta = dict(restored["meta"])
         sums = saved_meta.pop(CHECKSUMS, {})  # the unchecksummed format has none
         out = {}

@@ -1,6 +1,6 @@
 """A run folder: the checks before any work (what a fresh run, `--resume` and `--force` may
 find there, the edits of a resumed run's config), and the folder a training opens, holds and
-marks (`open_run_folder`, `mark_failed`)."""
+marks (`open_run_folder`, `mark_failed`, `mark_interrupted`)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from modqn.config import (
     ConfigError,
     check_count,
 )
+from modqn.early_stop import kept_step
 from modqn.envs import EnvSpec
 from modqn.host import checkpoint as ckpt
 from modqn.host.job import Job
@@ -286,6 +287,18 @@ def mark_failed(out: Path, reason: str) -> None:
         return
     with contextlib.suppress(OSError):
         ckpt.write_json_atomic(out / "run.json", info | {"status": "failed", "error": reason})
+
+
+def mark_interrupted(out: Path) -> None:
+    """run.json says `interrupted` at the step of the newest complete checkpoint (the one a
+    resume that set damaged ones aside fell back to), for a run stopped as it started."""
+    try:
+        info = ckpt.read_run_info(out, check_seeds=False)
+    except ckpt.RunError:
+        return
+    with contextlib.suppress(OSError):
+        marked = {"status": "interrupted", "steps_done": kept_step(out)}
+        ckpt.write_json_atomic(out / "run.json", info | marked)
 
 
 def close_stores(folders: list[RunFolder]) -> None:

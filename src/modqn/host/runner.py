@@ -43,10 +43,11 @@ from modqn.host.run_folder import (
     check_run_args,
     close_stores,
     mark_failed,
+    mark_interrupted,
     open_run_folder,
 )
 from modqn.host.sharding import compiler_options, member_mesh, over_devices, shard_members
-from modqn.host.signals import sigint_ignored
+from modqn.host.signals import sigint_ignored, stops_held
 from modqn.tree import committed, where_leading
 
 PLOT_EVERY_S = 300.0
@@ -297,7 +298,14 @@ def _train_in_folders(
     members = int(bounds[-1])
     trainers = [trainer_for(folder.job.config, members) for folder in folders]
     trainer = trainers[0]  # the same program for every folder; their init differ
-    started = [_start(f, t, columns) for f, t in zip(folders, trainers, strict=True)]
+    try:
+        started = [_start(f, t, columns) for f, t in zip(folders, trainers, strict=True)]
+    except KeyboardInterrupt:
+        with sigint_ignored():
+            close_stores(folders)
+            for folder in folders:
+                mark_interrupted(folder.job.out)
+        raise
     steps = {folder.step for folder in folders}
     if len(steps) > 1:  # stopped between the folders' saves: the ones behind catch up alone
         close_stores(folders)
@@ -339,14 +347,16 @@ def _train_in_folders(
             step += tc.chunk_steps
             best_params = _select_seeds(jnp.asarray(take), state.learner.params, best_params)
             timing = _timing(trainer, members, tc.chunk_steps, first_chunk_s, timed_s, timed_chunks)
-            for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
-                meta = {"step": step, "best_score": folder.best_score, "episodes": folder.counts}
-                mine = _members(state, int(a), int(b), members)  # its params are part of it
-                best = _members(best_params, int(a), int(b), members)
-                folder.store.save(step, mine, mine.learner.params, best, meta)
-                folder.step = folder.info["steps_done"] = step
-                folder.info["timing"] = timing
-                ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+            with stops_held():  # a stop waits for the step's saves and run.json
+                for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
+                    score, counts = folder.best_score, folder.counts
+                    meta = {"step": step, "best_score": score, "episodes": counts}
+                    mine = _members(state, int(a), int(b), members)  # its params are part of it
+                    best = _members(best_params, int(a), int(b), members)
+                    folder.store.save(step, mine, mine.learner.params, best, meta)
+                    folder.step = folder.info["steps_done"] = step
+                    folder.info["timing"] = timing
+                    ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
             elapsed = time.perf_counter() - chunk_started
             if first_chunk_s is None:
                 first_chunk_s = elapsed
