@@ -61,8 +61,11 @@ def test_mp4_and_bad_suffix(tmp_path):
     with pytest.raises(ConfigError, match="max_steps: must be positive, got 0"):
         render_episode(fake_run(), (1, 1, 1), tmp_path / "ep.gif", max_steps=0)
     (tmp_path / "file").write_text("x")
-    with pytest.raises(ConfigError, match="out: cannot create the folder"):
+    with pytest.raises(ConfigError, match=r"out: .*file is a file, not a folder"):
         render_episode(fake_run(), (1, 1, 1), tmp_path / "file" / "ep.gif")
+    with pytest.raises(ConfigError, match=r"out: the folder .*no/such does not exist"):
+        render_episode(fake_run(), (1, 1, 1), tmp_path / "no" / "such" / "ep.gif")
+    assert not (tmp_path / "no").exists()
     with pytest.raises(ConfigError, match="is a folder, not a file name"):
         (tmp_path / "dir.gif").mkdir()
         render_episode(fake_run(), (1, 1, 1), tmp_path / "dir.gif")

@@ -227,6 +227,41 @@ def test_sigterm_sighup_and_an_ignored_sigint_stop_as_ctrl_c_does(
         _assert_same_run(run, full_run)
 
 
+def test_a_stop_during_a_fallback_names_the_step_kept(full_run, tmp_path, monkeypatch, capsys):
+    """With the newest checkpoint damaged, a SIGTERM during the resume's start named that
+    checkpoint as kept, after the warning that it was set aside. The signal arrives here as
+    the resume sets it aside; the stop waits for the start's end."""
+    from modqn.host.checkpoint import CheckpointStore
+
+    run = _copy(full_run, tmp_path)
+    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir())
+    newest, before = steps[-1], steps[-2]
+    for f in (run / "checkpoints" / str(newest) / "packed_state").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"garbage")
+    set_aside = CheckpointStore._set_aside_after
+
+    def signalled(self, step):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return set_aside(self, step)
+
+    noted = []
+    previous = signal.signal(signal.SIGTERM, lambda *args: noted.append(args))
+    try:
+        with monkeypatch.context() as patch:
+            patch.setattr(CheckpointStore, "_set_aside_after", signalled)
+            code = main(["train", "--resume", str(run), "--no-progress"])
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    err = capsys.readouterr().err
+    assert code == 143 and not noted, err
+    assert f"moved checkpoints/{newest}" in err
+    hint = f"its checkpoint of step {before} is kept: continue with modqn train --resume {run}"
+    assert err.strip().splitlines()[-1] == f"modqn train: interrupted (SIGTERM); {hint}"
+    info = _run_info(run)
+    assert info["status"] == "interrupted" and info["steps_done"] == before
+
+
 _PARENT = """
 import os, subprocess, sys
 from modqn.host import parallel
@@ -334,8 +369,9 @@ def test_an_edited_config_is_named_and_taken_only_when_accepted(part_run, tmp_pa
 
 def test_damaged_best_params_a_lost_best_folder_and_lost_metrics(full_run, tmp_path, capsys):
     """Minor failures: a damaged best/N also discarded the intact checkpoints/N, naming the
-    wrong folder; without best/ `evaluate` said "no checkpoint yet" where --which last works;
-    a deleted metrics.csv on a complete run ended in a plot ValueError."""
+    wrong folder; without best/ `evaluate` said "no checkpoint yet" where --which last works,
+    and a resume did not write best/ again; a deleted metrics.csv on a complete run ended in a
+    plot ValueError."""
     run = _copy(full_run, tmp_path)
     last = CONFIG.train.total_steps
     for f in (run / "best" / str(last) / "packed_params").rglob("*"):
@@ -348,8 +384,15 @@ def test_damaged_best_params_a_lost_best_folder_and_lost_metrics(full_run, tmp_p
     assert not (run / "set_aside" / "checkpoints").exists()
 
     shutil.rmtree(run / "best")
-    assert main(["evaluate", str(run), "--episodes", "1", "--priorities", "1,1,1"]) == 2
+    evaluate = ["evaluate", str(run), "--episodes", "1", "--priorities", "1,1,1"]
+    assert main(evaluate) == 2
     assert "--which last" in _error_line(capsys.readouterr().err)
+    # A resume writes best/ again from the last checkpoint, so that evaluate finds it.
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    assert f"(written again as {run / 'best' / str(last)})" in capsys.readouterr().err
+    assert sorted(p.name for p in (run / "best").iterdir()) == [str(last)]
+    assert main(evaluate) == 0
+    capsys.readouterr()
 
     (run / "metrics.csv").unlink()
     assert main(["train", "--resume", str(run), "--no-progress"]) == 0

@@ -116,7 +116,7 @@ def render_episode(
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise ConfigError(f"out: video must end in .mp4 or .gif, got {out.name!r}")
     check_count(max_steps, "max_steps")
-    make_file_folder(out, "out")  # before the episode is played
+    make_file_folder(out, "out", create=False)  # before the episode is played
     priorities = (1.0, 1.0, 1.0) if priorities is None else priorities
     trace = run_trace(run, priorities, seed_index, episode, max_steps)
     return write_video(trace_frames(trace, size), out, fps)

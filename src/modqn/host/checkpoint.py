@@ -9,6 +9,7 @@ A run folder holds:
   set_aside/          checkpoints a resume stepped back past: damaged ones, and best params
                       newer than the step resumed from (training saves those steps again)
   metrics.csv         one row per finished training episode
+  orbax.log           Orbax's warnings and errors of a failed save, if one failed
   .lock               held by the process training the run (`modqn.host.lock`)
   training_curve.png  smoothed total reward over episodes
 
@@ -40,6 +41,7 @@ import orbax.checkpoint as ocp
 
 from modqn.config import Config, ConfigError, check_objectives
 from modqn.envs import EnvSpec, EnvSpecError, check_same_learner_view
+from modqn.host.orbax_log import orbax_log_kept
 from modqn.host.packed import checksums, pack_tree, packed_like, unpack_tree, verify_checksums
 from modqn.host.signals import stops_held
 from modqn.tree import device_of
@@ -127,14 +129,20 @@ def make_folder(path: Path, what: str) -> Path:
     return path
 
 
-def make_file_folder(path: Path, what: str) -> Path:
+def make_file_folder(path: Path, what: str, create: bool = True) -> Path:
     """Check that file `path` can be written before the work that makes it: not a folder, its
-    folder created (`make_folder`), and a file there can be opened for writing (one that was
-    not there is removed again). A ConfigError names `what` and the path."""
+    folder created (`make_folder`; without `create`, a missing folder is refused), and a file
+    there can be opened for writing (one that was not there is removed again). A ConfigError
+    names `what` and the path."""
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{what}: {path} is a folder, not a file name")
-    make_folder(path.parent, what)
+    if create:
+        make_folder(path.parent, what)
+    elif path.parent.exists() and not path.parent.is_dir():
+        raise ConfigError(f"{what}: {path.parent} is a file, not a folder")
+    elif not path.parent.is_dir():
+        raise ConfigError(f"{what}: the folder {path.parent} does not exist")
     existed = path.exists()
     try:
         with open(path, "ab"):  # appends nothing: an existing file is left as it is
@@ -270,15 +278,20 @@ class CheckpointStore:
         best = {"packed_params": pack_tree(best_params)}
         periodic = {"packed_state": pack_tree(state), "packed_params": pack_tree(params)}
         for manager, items in ((self.best, best), (self.periodic, periodic)):
-            try:
-                with stops_held():  # Orbax's event loop runs to its end
-                    manager.save(step, args=_save_args(items, meta), force=True)
-            except Exception as error:  # noqa: BLE001 - Orbax's, the file system's: one line
-                folder = Path(manager.directory) / str(step)
-                raise RunError(
-                    f"{folder}: saving the checkpoint failed ({describe_error(error)}); the "
-                    "checkpoints before it are kept"
-                ) from error
+            self._save(manager, step, items, meta)
+
+    def _save(self, manager, step: int, items: dict[str, dict], meta: dict) -> None:
+        """One of a step's two saves; a failure is one RunError naming the folder and the
+        cause, and Orbax's log of it goes to orbax.log in the run folder (`orbax_log_kept`)."""
+        try:
+            with stops_held(), orbax_log_kept(self.run_dir):  # Orbax's event loop runs to its end
+                manager.save(step, args=_save_args(items, meta), force=True)
+        except Exception as error:  # noqa: BLE001 - Orbax's, the file system's: one line
+            folder = Path(manager.directory) / str(step)
+            raise RunError(
+                f"{folder}: saving the checkpoint failed ({describe_error(error)}); the "
+                "checkpoints before it are kept"
+            ) from error
 
     def _restore(self, manager, step: int, trees: dict[str, Any], meta: bool = False) -> dict:
         """The items `trees` names ({'state' or 'params': a tree like it}) of checkpoint
@@ -327,7 +340,8 @@ class CheckpointStore:
                 restored = self._restore(self.periodic, step, {"state": state_like}, meta=True)
                 meta = restored["meta"]
                 best = self._restore_best(step, params_like)
-                if best is None:
+                stand_in = best is None
+                if stand_in:
                     best = self._restore(self.periodic, step, {"params": params_like})["params"]
                     meta["best_score"] = [-float("inf")] * len(meta["best_score"])
             except Exception as error:  # noqa: BLE001 - any failure means this step is unusable
@@ -341,6 +355,9 @@ class CheckpointStore:
                 continue
             if not self.read_only:
                 self._set_aside_after(step)
+                if stand_in and not any(s <= step for s in self.best.all_steps()):
+                    # best/ lost: written again, so that a complete run still has best params
+                    self._save(self.best, step, {"packed_params": pack_tree(best)}, meta)
             return step, restored["state"], best, meta
         if steps:
             raise RunError(
@@ -381,6 +398,8 @@ class CheckpointStore:
         best_steps = [s for s in self.best.all_steps() if s <= step]
         folder = self.run_dir / "best"
         why = f"{folder} has no best params up to step {step}"
+        if not self.read_only:  # restore_latest saves the stand-in
+            why += f" (written again as {folder / str(step)})"
         if best_steps:
             try:
                 return self._restore(self.best, max(best_steps), {"params": params_like})["params"]

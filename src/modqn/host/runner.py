@@ -241,13 +241,23 @@ def _check_trainable_together(jobs: Sequence[Job], specs: Sequence[EnvSpec]) -> 
 def _start(folder: RunFolder, trainer: MemberTrainer, columns: list[str]):
     """`folder`'s training state and best params: restored from its newest checkpoint, or
     fresh (with its initial modules); its metrics.csv and run.json agree with that step."""
-    config, tc = folder.job.config, folder.job.config.train
+    tc = folder.job.config.train
     seeds = len(folder.seed_ids)
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
     # the same compiled program.
     state = committed(trainer.init(seed_keys(folder.info["seed"], seeds)))
     if folder.store is None:
         folder.store = ckpt.CheckpointStore(folder.job.out, keep=tc.keep_checkpoints)
+    # A stop waits for the restore, its fallbacks and run.json: the newest checkpoint left in
+    # checkpoints/ is then the one the run stands at, which the message names.
+    with stops_held():
+        return _restore_or_begin(folder, state, columns)
+
+
+def _restore_or_begin(folder: RunFolder, state, columns: list[str]):
+    """`_start`'s part after the fresh state: the restore, or the fresh run's folder."""
+    config, tc = folder.job.config, folder.job.config.train
+    seeds = len(folder.seed_ids)
     restored = folder.store.restore_latest(state, state.learner.params) if folder.resuming else None
     if restored is None:  # a fresh run, or one stopped before its first checkpoint
         if tc.init_modules:
