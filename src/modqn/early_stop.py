@@ -28,8 +28,8 @@ def is_command(argv: list[str] | None = None, orig_argv: list[str] | None = None
     if argv[0] == "-m":
         tail = orig_argv[orig_argv.index("-m") + 1 :] if "-m" in orig_argv else []
         return bool(tail) and tail[0] in _COMMAND_MODULES
-    if argv[0].endswith(".py"):  # `python -m modqn.cli` once found, or a script of its own
-        return Path(argv[0]).parts[-2:] in (("modqn", "__main__.py"), ("modqn", "cli.py"))
+    if Path(argv[0]).parts[-2:] in (("modqn", "__main__.py"), ("modqn", "cli.py")):
+        return True  # `python -m modqn.cli` once found, or the file run as a script
     return re.sub(r"(-script\.pyw?|\.exe)$", "", Path(argv[0]).name) == "modqn"
 
 

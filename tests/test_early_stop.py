@@ -1,0 +1,146 @@
+"""A `modqn` command's stop signals from its first instant (`modqn.early_stop`): which process
+is the command, the message of a stop, and a command stopped in a child process at moments
+of its start-up, with SIGINT ignored at start or not."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from modqn import early_stop
+from modqn.early_stop import interrupted_line, is_command, kept_step, train_kept, train_out
+
+
+@pytest.mark.parametrize(
+    ("argv", "orig_argv", "expected"),
+    [
+        (["/venv/bin/modqn", "train"], [], True),  # the console script
+        (["modqn.exe"], [], True),
+        (["modqn-script.py"], [], True),
+        (["-m"], ["python", "-m", "modqn", "train"], True),  # `python -m`, as the package imports
+        (["-m"], ["python", "-X", "dev", "-m", "modqn.cli", "train"], True),
+        (["/src/modqn/__main__.py", "train"], [], True),  # `python -m modqn`, once found
+        (["/src/modqn/cli.py"], [], True),
+        (["-m"], ["python", "-m", "pytest", "tests"], False),
+        (["-c"], ["python", "-c", "import modqn"], False),
+        (["/home/me/train_modqn.py"], [], False),
+        (["/home/me/modqn/helper.py"], [], False),
+        ([""], [], False),  # the interactive interpreter
+        ([], [], False),
+    ],
+)
+def test_only_the_modqn_command_is_armed(argv, orig_argv, expected):
+    assert is_command(argv, orig_argv) is expected
+
+
+def test_the_message_names_the_command_the_signal_and_what_was_kept():
+    assert interrupted_line("train", signal.SIGINT, "x") == "modqn train: interrupted; x"
+    assert interrupted_line("train", signal.SIGTERM, None) == "modqn train: interrupted (SIGTERM)"
+    assert interrupted_line("evaluate", signal.SIGHUP, None) == (
+        "modqn evaluate: interrupted (SIGHUP)"
+    )
+    assert interrupted_line("--bad!", signal.SIGINT, None) == "modqn: interrupted"
+
+
+def test_the_run_folder_of_a_train_command():
+    assert train_out(["--preset", "smoke", "--out", "R"]) == Path("R")
+    assert train_out(["--out=R", "--no-progress"]) == Path("R")
+    assert train_out(["--resume", "S", "--no-progress"]) == Path("S")
+    assert train_out(["--preset", "smoke", "--variant", "nodv"]) == Path("runs/smoke-nodv")
+    assert train_out([]) == Path("runs/quick-dv")
+
+
+def test_the_step_kept_is_the_newest_complete_checkpoint(tmp_path):
+    assert kept_step(tmp_path) == 0
+    for name in ("100", "200", "300.orbax-checkpoint-tmp-1700000000"):
+        (tmp_path / "checkpoints" / name).mkdir(parents=True)
+    assert kept_step(tmp_path) == 200
+    assert train_kept(tmp_path) == "nothing of the run was saved: the same command starts it"
+    (tmp_path / "run.json").write_text("{}")
+    assert train_kept(tmp_path) == (
+        f"its checkpoint of step 200 is kept: continue with modqn train --resume {tmp_path}"
+    )
+
+
+# The child processes: `python -m modqn train` on the smoke preset, signalled at moments of its
+# start-up, counted from when the command's handlers are installed ("armed", read from
+# /proc/PID/status), before JAX imports, until its work has begun.
+MOMENTS_S = (0.0, 0.2, 0.5, 1.0, 2.0, 3.5)
+ARMED_WAIT_S = 60.0
+"""How long a loaded machine may take to start Python and import `modqn`'s first module."""
+
+
+def _caught(pid: int, signum: int) -> bool:
+    """Whether process `pid` has a handler for `signum` (its SigCgt mask)."""
+    with open(f"/proc/{pid}/status") as status:
+        for line in status:
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
+    return False
+
+
+def _stopped_at(run: Path, signum: int, after_s: float, sigint_ignored: bool):
+    """(exit status, stderr lines) of `modqn train` sent `signum` `after_s` seconds after its
+    handlers are installed; SIGINT ignored at its start where `sigint_ignored`."""
+    command = [sys.executable, "-m", "modqn", "train", "--preset", "smoke", "--no-progress"]
+    command += ["--out", str(run)]
+    if sigint_ignored:  # as a shell script starts a background job
+        command = ["sh", "-c", 'trap "" INT; exec "$0" "$@"', *command]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + ARMED_WAIT_S
+        while not _caught(proc.pid, signal.SIGTERM):
+            assert proc.poll() is None and time.monotonic() < deadline, "never armed"
+            time.sleep(0.0005)
+        time.sleep(after_s)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, [line for line in err.splitlines() if "cpu_aot_loader" not in line]
+
+
+CASES = [
+    pytest.param(signum, moment, ignored, id=f"{name}-{moment}s{'-ignored' if ignored else ''}")
+    for name, signum, moments, ignores in (
+        ("SIGINT", signal.SIGINT, MOMENTS_S, (False, True)),
+        ("SIGTERM", signal.SIGTERM, (0.0, 1.0), (False,)),
+        ("SIGHUP", signal.SIGHUP, (0.0, 1.0), (False,)),
+    )
+    for moment in moments
+    for ignored in ignores
+]
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc/PID/status")
+@pytest.mark.parametrize(("signum", "after_s", "sigint_ignored"), CASES)
+def test_a_stop_during_start_up_ends_the_command_at_once(signum, after_s, sigint_ignored, tmp_path):
+    """One line on stderr, the status 128 + signal, and the run folder untouched or, once the
+    work has begun, marked interrupted with no checkpoint."""
+    run = tmp_path / "run"
+    code, err = _stopped_at(run, signum, after_s, sigint_ignored)
+    by = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
+    if (run / "run.json").exists():
+        info = json.loads((run / "run.json").read_text())
+        assert info["status"] == "interrupted" and info["steps_done"] == 0, info
+        said = f"no checkpoint was complete: continue with modqn train --resume {run}"
+    else:
+        said = "nothing of the run was saved: the same command starts it"
+    assert (code, err) == (128 + signum, [f"modqn train: interrupted{by}; {said}"])
+
+
+def test_a_library_import_leaves_the_signals_as_they_were():
+    """`import modqn` outside the command (a script, a notebook, this test) sets no handler."""
+    script = (
+        "import signal, modqn, modqn.early_stop as e; "
+        "print(e.armed(), signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert out.stdout.split() == ["False", "True"], out.stderr
+    assert not early_stop.armed()  # this test process's own import
