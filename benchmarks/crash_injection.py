@@ -1,5 +1,5 @@
-"""Crash injection: kill -9 short smoke trainings at random moments, resume each, and compare
-with an uninterrupted run.
+"""Crash injection: kill -9 short smoke trainings at random moments, stop others with a signal
+during their start-up, continue each, and compare with an uninterrupted run.
 
 Every try starts `modqn train --preset smoke` in a new process and kills it with SIGKILL:
 one try in three as soon as its first periodic save begins (an Orbax temporary folder, or
@@ -8,7 +8,15 @@ uninterrupted run's own duration. Each killed run is then resumed with `modqn tr
 and compared with the uninterrupted one: metrics.csv byte for byte, and the last and best
 params by checksum. Prints the tries and how many resumed identical.
 
-    PYTHONPATH=src python benchmarks/crash_injection.py --tries 12
+The start-up tries (`--startup-tries`) send SIGINT (also to a process started with SIGINT
+ignored, as a shell script's background job is), SIGTERM or SIGHUP at a random moment of the
+command's start-up: between the instant its handlers are installed (`modqn.early_stop`, read
+from /proc/PID/status) and a little past the moment its run folder's run.json appears in the
+uninterrupted run. Each must end with the one-line message and the status 128 + signal, and
+the command the message names (the same one, or `--resume`) must train the run to the same
+numbers.
+
+    PYTHONPATH=src python benchmarks/crash_injection.py --tries 12 --startup-tries 12
 
 The processes share one persistent XLA compilation cache (in the work folder), so each one
 loads the training program instead of compiling it again.
@@ -21,6 +29,7 @@ import hashlib
 import os
 import random
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -42,6 +51,84 @@ def _train(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
     command = [sys.executable, "-m", "modqn.cli", "train", "--no-progress", *args]
     with open(log, "w") as f:
         return subprocess.Popen(command, env=env, stdout=f, stderr=subprocess.STDOUT)
+
+
+def _armed(pid: int) -> bool:
+    """Whether process `pid` has installed a handler for SIGTERM (its SigCgt mask): a `modqn`
+    command's first module has run."""
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            for line in status:
+                if line.startswith("SigCgt:"):
+                    return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+    except OSError:
+        pass
+    return False
+
+
+STARTUP_SIGNALS = (
+    ("SIGINT", signal.SIGINT, False),
+    ("SIGINT, ignored at start", signal.SIGINT, True),
+    ("SIGTERM", signal.SIGTERM, False),
+    ("SIGHUP", signal.SIGHUP, False),
+)
+
+
+def _startup_try(
+    args: list[str], env: dict[str, str], run: Path, signum: int, ignored: bool, after_s: float
+) -> tuple[int, list[str], float]:
+    """`modqn train ARGS --out RUN` sent `signum` `after_s` seconds after its handlers are
+    installed: (exit status, stderr lines, seconds from the start to the handlers)."""
+    command = [sys.executable, "-m", "modqn.cli", "train", "--no-progress", *args]
+    command += ["--out", str(run)]
+    if ignored:  # as a shell script starts a background job
+        command = ["sh", "-c", 'trap "" INT; exec "$0" "$@"', *command]
+    started = time.perf_counter()
+    proc = subprocess.Popen(
+        command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    while not _armed(proc.pid) and proc.poll() is None:
+        time.sleep(0.0005)
+    armed_s = time.perf_counter() - started
+    time.sleep(after_s)
+    proc.send_signal(signum)
+    _, err = proc.communicate()
+    return proc.returncode, [x for x in err.splitlines() if "cpu_aot_loader" not in x], armed_s
+
+
+def _startup_tries(tries, common, env, work, rng, startup_s, expected) -> list[str]:
+    """The start-up tries: each stopped, checked, continued and compared; the failures."""
+    failures = []
+    identical = 0
+    for i in range(tries):
+        name, signum, ignored = STARTUP_SIGNALS[i % len(STARTUP_SIGNALS)]
+        run = work / f"startup-{i}"
+        shutil.rmtree(run, ignore_errors=True)
+        after_s = rng.uniform(0, startup_s)
+        code, err, armed_s = _startup_try(common, env, run, signum, ignored, after_s)
+        began = (run / "run.json").exists()
+        by = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
+        said = (
+            f"no checkpoint was complete: continue with modqn train --resume {run}"
+            if began
+            else "nothing of the run was saved: the same command starts it"
+        )
+        clean = (code, err) == (128 + signum, [f"modqn train: interrupted{by}; {said}"])
+        again = ["--resume", str(run)] if began else [*common, "--out", str(run)]
+        command = [sys.executable, "-m", "modqn.cli", "train", "--no-progress", *again]
+        resumed = subprocess.run(command, env=env, capture_output=True, text=True)
+        same = resumed.returncode == 0 and _fingerprint(run) == expected
+        identical += clean and same
+        moment = f"{after_s:.2f} s after its handlers ({armed_s:.2f} s after its start)"
+        phase = "its work had begun" if began else "before its work"
+        result = "one line, continued identical" if clean and same else "FAILED"
+        print(f"startup try {i}: {name} {moment}, {phase}: status {code}; {result}", flush=True)
+        if not (clean and same):
+            failures.append(
+                f"startup try {i}: stderr {err[-5:]}; continued {resumed.stderr[-1000:]}"
+            )
+    print(f"start-up tries {tries}: stopped cleanly and continued identical {identical}")
+    return failures
 
 
 def _in_first_save(run: Path) -> bool:
@@ -72,6 +159,7 @@ def _fingerprint(run: Path) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tries", type=int, default=12)
+    parser.add_argument("--startup-tries", type=int, default=0, help="start-up signals")
     parser.add_argument("--steps", type=int, default=400, help="train.total-steps of each run")
     parser.add_argument("--seed", type=int, default=0, help="of the kill moments")
     parser.add_argument("--work", type=Path, default=None, help="folder (default: a temporary one)")
@@ -91,12 +179,22 @@ def main() -> int:
     shutil.rmtree(reference)
     started = time.perf_counter()
     proc = _train([*common, "--out", str(reference)], env, logs / "reference.log")
+    while proc.poll() is None and not (reference / "run.json").exists():
+        time.sleep(0.005)
+    began_s = time.perf_counter() - started  # the start-up: until the run folder is a run
     if proc.wait() != 0:
         print(f"the uninterrupted run failed: see {logs / 'reference.log'}")
         return 1
     duration = time.perf_counter() - started
     expected = _fingerprint(reference)
-    print(f"uninterrupted run: {duration:.1f} s; fingerprint {expected[:16]}", flush=True)
+    print(
+        f"uninterrupted run: {duration:.1f} s, run.json after {began_s:.1f} s; "
+        f"fingerprint {expected[:16]}",
+        flush=True,
+    )
+    startup_failures = _startup_tries(
+        args.startup_tries, common, env, work, rng, 1.2 * began_s, expected
+    )
 
     counts = {"tries": 0, "identical": 0, "first_save": 0, "finished_before_kill": 0}
     failures = []
@@ -156,9 +254,11 @@ def main() -> int:
     )
     for i, err in failures:
         print(f"--- try {i} ---\n{err}")
+    for failure in startup_failures:
+        print(f"--- {failure}")
     if not args.keep and args.work is None:
         shutil.rmtree(work, ignore_errors=True)
-    return 0 if not failures else 1
+    return 0 if not (failures or startup_failures) else 1
 
 
 if __name__ == "__main__":
