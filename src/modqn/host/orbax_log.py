@@ -12,8 +12,14 @@ LOG_NAME = "orbax.log"
 
 
 class _QuietFileHandler(logging.FileHandler):
-    """A log file that says nothing where it cannot be written (a full disk): the failed save's
-    one-line error already says why."""
+    """A log file that says nothing where it cannot be opened or written (a full disk, a
+    folder gone): the failed save's one-line error already says why."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            super().emit(record)  # opens the file on the first record (delay=True)
+        except OSError:
+            pass
 
     def handleError(self, record: logging.LogRecord) -> None:
         pass
