@@ -68,10 +68,11 @@ def test_the_step_kept_is_the_newest_complete_checkpoint(tmp_path):
 
 # The child processes: `python -m modqn train` on the smoke preset, signalled at moments of its
 # start-up, counted from when the command's handlers are installed ("armed", read from
-# /proc/PID/status), before JAX imports, until its work has begun.
+# /proc/PID/status; JAX has not begun to import) or from when its run.json appears (the work
+# has begun: the training program compiles next).
 MOMENTS_S = (0.0, 0.2, 0.5, 1.0, 2.0, 3.5)
-ARMED_WAIT_S = 60.0
-"""How long a loaded machine may take to start Python and import `modqn`'s first module."""
+WAIT_S = 120.0
+"""How long a loaded machine may take to reach a moment's starting point."""
 
 
 def _caught(pid: int, signum: int) -> bool:
@@ -83,22 +84,26 @@ def _caught(pid: int, signum: int) -> bool:
     return False
 
 
-def _stopped_at(run: Path, signum: int, after_s: float, sigint_ignored: bool):
-    """(exit status, stderr lines) of `modqn train` sent `signum` `after_s` seconds after its
-    handlers are installed; SIGINT ignored at its start where `sigint_ignored`."""
+def _stopped_at(run: Path, signum: int, since: str, after_s: float, sigint_ignored: bool):
+    """(exit status, stderr lines) of `modqn train` sent `signum` `after_s` seconds after
+    `since` ("armed" or "run.json"); SIGINT ignored at its start where `sigint_ignored`."""
     command = [sys.executable, "-m", "modqn", "train", "--preset", "smoke", "--no-progress"]
     command += ["--out", str(run)]
     if sigint_ignored:  # as a shell script starts a background job
         command = ["sh", "-c", 'trap "" INT; exec "$0" "$@"', *command]
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    reached = {
+        "armed": lambda: _caught(proc.pid, signal.SIGTERM),
+        "run.json": lambda: (run / "run.json").exists(),
+    }[since]
     try:
-        deadline = time.monotonic() + ARMED_WAIT_S
-        while not _caught(proc.pid, signal.SIGTERM):
-            assert proc.poll() is None and time.monotonic() < deadline, "never armed"
+        deadline = time.monotonic() + WAIT_S
+        while not reached():
+            assert proc.poll() is None and time.monotonic() < deadline, f"never reached {since}"
             time.sleep(0.0005)
         time.sleep(after_s)
         proc.send_signal(signum)
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=WAIT_S)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -106,25 +111,27 @@ def _stopped_at(run: Path, signum: int, after_s: float, sigint_ignored: bool):
     return proc.returncode, [line for line in err.splitlines() if "cpu_aot_loader" not in line]
 
 
-CASES = [
-    pytest.param(signum, moment, ignored, id=f"{name}-{moment}s{'-ignored' if ignored else ''}")
-    for name, signum, moments, ignores in (
-        ("SIGINT", signal.SIGINT, MOMENTS_S, (False, True)),
-        ("SIGTERM", signal.SIGTERM, (0.0, 1.0), (False,)),
-        ("SIGHUP", signal.SIGHUP, (0.0, 1.0), (False,)),
-    )
-    for moment in moments
-    for ignored in ignores
-]
+def _case(name: str, since: str, after_s: float, ignored: bool = False):
+    signum = getattr(signal, name)
+    tag = f"{name}-{since}+{after_s}s" + ("-ignored" if ignored else "")
+    return pytest.param(signum, since, after_s, ignored, id=tag)
+
+
+CASES = [_case("SIGINT", "armed", s, ignored) for s in MOMENTS_S for ignored in (False, True)]
+CASES += [_case(name, "armed", s) for name in ("SIGTERM", "SIGHUP") for s in (0.0, 1.0)]
+CASES += [_case("SIGINT", "run.json", s, ignored) for s in (0.0, 0.5) for ignored in (False, True)]
+CASES += [_case("SIGTERM", "run.json", 0.0)]
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc/PID/status")
-@pytest.mark.parametrize(("signum", "after_s", "sigint_ignored"), CASES)
-def test_a_stop_during_start_up_ends_the_command_at_once(signum, after_s, sigint_ignored, tmp_path):
+@pytest.mark.parametrize(("signum", "since", "after_s", "sigint_ignored"), CASES)
+def test_a_stop_during_start_up_ends_the_command_at_once(
+    signum, since, after_s, sigint_ignored, tmp_path
+):
     """One line on stderr, the status 128 + signal, and the run folder untouched or, once the
     work has begun, marked interrupted with no checkpoint."""
     run = tmp_path / "run"
-    code, err = _stopped_at(run, signum, after_s, sigint_ignored)
+    code, err = _stopped_at(run, signum, since, after_s, sigint_ignored)
     by = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
     if (run / "run.json").exists():
         info = json.loads((run / "run.json").read_text())

@@ -16,10 +16,8 @@ class _QuietFileHandler(logging.FileHandler):
     folder gone): the failed save's one-line error already says why."""
 
     def emit(self, record: logging.LogRecord) -> None:
-        try:
-            super().emit(record)  # opens the file on the first record (delay=True)
-        except OSError:
-            pass
+        with contextlib.suppress(OSError):  # opens the file on the first record (delay=True)
+            super().emit(record)
 
     def handleError(self, record: logging.LogRecord) -> None:
         pass

@@ -291,10 +291,14 @@ def mark_failed(out: Path, reason: str) -> None:
 
 def mark_interrupted(out: Path) -> None:
     """run.json says `interrupted` at the step of the newest complete checkpoint (the one a
-    resume that set damaged ones aside fell back to), for a run stopped as it started."""
+    resume that set damaged ones aside fell back to), for a run stopped before its training
+    loop (compiling, resuming) that run.json says is running; a resume stopped before it
+    began leaves run.json as it was."""
     try:
         info = ckpt.read_run_info(out, check_seeds=False)
     except ckpt.RunError:
+        return
+    if info.get("status") != "running":
         return
     with contextlib.suppress(OSError):
         marked = {"status": "interrupted", "steps_done": kept_step(out)}

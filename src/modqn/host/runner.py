@@ -181,20 +181,33 @@ def train_runs(jobs: Sequence[Job], progress: bool = True) -> list[Path]:
     _check_trainable_together(jobs, [spec for spec, _ in prepared])
     folders = []
     with contextlib.ExitStack() as holding:
-        for job, (spec, modules) in zip(jobs, prepared, strict=True):
-            folders.append(open_run_folder(job, spec, modules, holding))
         try:
-            _train_in_folders(folders, prepared[0][0], progress)
-        except Exception as error:
-            close_stores(folders)
-            reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
-            for folder in folders:
-                mark_failed(folder.job.out, reason)
-            if isinstance(error, OSError):
-                names = ", ".join(str(f.job.out) for f in folders)
-                raise ckpt.RunError(f"{names}: training failed ({reason})") from error
+            for job, (spec, modules) in zip(jobs, prepared, strict=True):
+                with stops_held():  # a folder whose run.json is written is in `folders`
+                    folders.append(open_run_folder(job, spec, modules, holding))
+            _train_or_mark_failed(folders, prepared[0][0], progress)
+        except KeyboardInterrupt:  # the training loop marks its own stops; these came before
+            with sigint_ignored():
+                close_stores(folders)
+                for folder in folders:
+                    mark_interrupted(folder.job.out)
             raise
     return [job.out for job in jobs]
+
+
+def _train_or_mark_failed(folders: list[RunFolder], spec: EnvSpec, progress: bool) -> None:
+    """`_train_in_folders`; an error marks every folder failed, with the reason."""
+    try:
+        _train_in_folders(folders, spec, progress)
+    except Exception as error:
+        close_stores(folders)
+        reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
+        for folder in folders:
+            mark_failed(folder.job.out, reason)
+        if isinstance(error, OSError):
+            names = ", ".join(str(f.job.out) for f in folders)
+            raise ckpt.RunError(f"{names}: training failed ({reason})") from error
+        raise
 
 
 def _check_job(job: Job) -> tuple[EnvSpec, dict]:
@@ -308,14 +321,7 @@ def _train_in_folders(
     members = int(bounds[-1])
     trainers = [trainer_for(folder.job.config, members) for folder in folders]
     trainer = trainers[0]  # the same program for every folder; their init differ
-    try:
-        started = [_start(f, t, columns) for f, t in zip(folders, trainers, strict=True)]
-    except KeyboardInterrupt:
-        with sigint_ignored():
-            close_stores(folders)
-            for folder in folders:
-                mark_interrupted(folder.job.out)
-        raise
+    started = [_start(f, t, columns) for f, t in zip(folders, trainers, strict=True)]
     steps = {folder.step for folder in folders}
     if len(steps) > 1:  # stopped between the folders' saves: the ones behind catch up alone
         close_stores(folders)
