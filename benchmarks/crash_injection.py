@@ -10,11 +10,13 @@ params by checksum. Prints the tries and how many resumed identical.
 
 The start-up tries (`--startup-tries`) send SIGINT (also to a process started with SIGINT
 ignored, as a shell script's background job is), SIGTERM or SIGHUP at a random moment of the
-command's start-up: between the instant its handlers are installed (`modqn.early_stop`, read
-from /proc/PID/status) and a little past the moment its run folder's run.json appears in the
-uninterrupted run. Each must end with the one-line message and the status 128 + signal, and
-the command the message names (the same one, or `--resume`) must train the run to the same
-numbers.
+command's start-up: half of them between the instant its handlers are installed
+(`modqn.early_stop`, read from /proc/PID/status) and as long after as the uninterrupted run
+took to write its run.json (the imports, the checks), the others after its run.json is
+written and before the uninterrupted run's first checkpoint would be (the compile). Each must
+end with the one-line message and the status 128 + signal, run.json (where written) must say
+`interrupted`, and the command the message names (the same one, or `--resume`) must train
+the run to the same numbers.
 
     PYTHONPATH=src python benchmarks/crash_injection.py --tries 12 --startup-tries 12
 
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import os
 import random
 import shutil
@@ -75,10 +78,17 @@ STARTUP_SIGNALS = (
 
 
 def _startup_try(
-    args: list[str], env: dict[str, str], run: Path, signum: int, ignored: bool, after_s: float
+    args: list[str],
+    env: dict[str, str],
+    run: Path,
+    signum: int,
+    ignored: bool,
+    since: str,
+    after_s: float,
 ) -> tuple[int, list[str], float]:
-    """`modqn train ARGS --out RUN` sent `signum` `after_s` seconds after its handlers are
-    installed: (exit status, stderr lines, seconds from the start to the handlers)."""
+    """`modqn train ARGS --out RUN` sent `signum` `after_s` seconds after `since`: its handlers
+    installed ("armed") or its run.json written ("run.json"). (exit status, stderr lines,
+    seconds from the start to the handlers)."""
     command = [sys.executable, "-m", "modqn.cli", "train", "--no-progress", *args]
     command += ["--out", str(run)]
     if ignored:  # as a shell script starts a background job
@@ -90,39 +100,54 @@ def _startup_try(
     while not _armed(proc.pid) and proc.poll() is None:
         time.sleep(0.0005)
     armed_s = time.perf_counter() - started
+    while since == "run.json" and not (run / "run.json").exists() and proc.poll() is None:
+        time.sleep(0.0005)
     time.sleep(after_s)
     proc.send_signal(signum)
     _, err = proc.communicate()
     return proc.returncode, [x for x in err.splitlines() if "cpu_aot_loader" not in x], armed_s
 
 
-def _startup_tries(tries, common, env, work, rng, startup_s, expected) -> list[str]:
-    """The start-up tries: each stopped, checked, continued and compared; the failures."""
+def _expected_line(run: Path, signum: int) -> str:
+    """The one line a `modqn train` stopped by `signum` must print, from its run folder."""
+    by = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
+    if not (run / "run.json").exists():
+        said = "nothing of the run was saved: the same command starts it"
+        return f"modqn train: interrupted{by}; {said}"
+    info = json.loads((run / "run.json").read_text())
+    step = info["steps_done"] if info["status"] == "interrupted" else "(run.json not interrupted)"
+    kept = f"its checkpoint of step {step} is kept" if step else "no checkpoint was complete"
+    return f"modqn train: interrupted{by}; {kept}: continue with modqn train --resume {run}"
+
+
+def _startup_tries(tries, common, env, work, rng, windows, expected) -> list[str]:
+    """The start-up tries, half from the handlers' installation and half from run.json's
+    writing (`windows`: the longest delay from each), each stopped, checked, continued and
+    compared; the failures."""
     failures = []
     identical = 0
     for i in range(tries):
         name, signum, ignored = STARTUP_SIGNALS[i % len(STARTUP_SIGNALS)]
+        since = ("armed", "run.json")[i // len(STARTUP_SIGNALS) % 2]
         run = work / f"startup-{i}"
         shutil.rmtree(run, ignore_errors=True)
-        after_s = rng.uniform(0, startup_s)
-        code, err, armed_s = _startup_try(common, env, run, signum, ignored, after_s)
+        after_s = rng.uniform(0, windows[since])
+        code, err, armed_s = _startup_try(common, env, run, signum, ignored, since, after_s)
         began = (run / "run.json").exists()
-        by = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
-        said = (
-            f"no checkpoint was complete: continue with modqn train --resume {run}"
-            if began
-            else "nothing of the run was saved: the same command starts it"
-        )
-        clean = (code, err) == (128 + signum, [f"modqn train: interrupted{by}; {said}"])
+        clean = (code, err) == (128 + signum, [_expected_line(run, signum)])
         again = ["--resume", str(run)] if began else [*common, "--out", str(run)]
         command = [sys.executable, "-m", "modqn.cli", "train", "--no-progress", *again]
         resumed = subprocess.run(command, env=env, capture_output=True, text=True)
         same = resumed.returncode == 0 and _fingerprint(run) == expected
         identical += clean and same
-        moment = f"{after_s:.2f} s after its handlers ({armed_s:.2f} s after its start)"
+        moment = f"{after_s:.2f} s after its {'handlers' if since == 'armed' else since}"
         phase = "its work had begun" if began else "before its work"
         result = "one line, continued identical" if clean and same else "FAILED"
-        print(f"startup try {i}: {name} {moment}, {phase}: status {code}; {result}", flush=True)
+        print(
+            f"startup try {i}: {name} {moment} (handlers {armed_s:.2f} s after its start), "
+            f"{phase}: status {code}; {result}",
+            flush=True,
+        )
         if not (clean and same):
             failures.append(
                 f"startup try {i}: stderr {err[-5:]}; continued {resumed.stderr[-1000:]}"
@@ -182,19 +207,21 @@ def main() -> int:
     while proc.poll() is None and not (reference / "run.json").exists():
         time.sleep(0.005)
     began_s = time.perf_counter() - started  # the start-up: until the run folder is a run
+    while proc.poll() is None and not any((reference / "checkpoints").glob("[0-9]*")):
+        time.sleep(0.005)
+    saved_s = time.perf_counter() - started  # and its first checkpoint (the compile before)
     if proc.wait() != 0:
         print(f"the uninterrupted run failed: see {logs / 'reference.log'}")
         return 1
     duration = time.perf_counter() - started
     expected = _fingerprint(reference)
     print(
-        f"uninterrupted run: {duration:.1f} s, run.json after {began_s:.1f} s; "
-        f"fingerprint {expected[:16]}",
+        f"uninterrupted run: {duration:.1f} s, run.json after {began_s:.1f} s, its first "
+        f"checkpoint after {saved_s:.1f} s; fingerprint {expected[:16]}",
         flush=True,
     )
-    startup_failures = _startup_tries(
-        args.startup_tries, common, env, work, rng, 1.2 * began_s, expected
-    )
+    windows = {"armed": began_s, "run.json": saved_s - began_s}
+    startup_failures = _startup_tries(args.startup_tries, common, env, work, rng, windows, expected)
 
     counts = {"tries": 0, "identical": 0, "first_save": 0, "finished_before_kill": 0}
     failures = []
