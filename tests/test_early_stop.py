@@ -3,6 +3,7 @@ is the command, the message of a stop, and a command stopped in a child process 
 of its start-up, with SIGINT ignored at start or not."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -91,7 +92,11 @@ def _stopped_at(run: Path, signum: int, since: str, after_s: float, sigint_ignor
     command += ["--out", str(run)]
     if sigint_ignored:  # as a shell script starts a background job
         command = ["sh", "-c", 'trap "" INT; exec "$0" "$@"', *command]
-    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # A compilation cache of its own: JAX warns where processes sharing one race on an entry.
+    env = dict(os.environ, MODQN_CACHE_DIR=str(run.parent / "xla-cache"))
+    proc = subprocess.Popen(
+        command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     reached = {
         "armed": lambda: _caught(proc.pid, signal.SIGTERM),
         "run.json": lambda: (run / "run.json").exists(),
