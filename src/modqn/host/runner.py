@@ -44,10 +44,11 @@ from modqn.host.run_folder import (
     check_run_args,
     close_stores,
     mark_failed,
+    mark_interrupted,
     open_run_folder,
 )
 from modqn.host.sharding import compiler_options, member_mesh, over_devices, shard_members
-from modqn.host.signals import sigint_ignored
+from modqn.host.signals import sigint_ignored, stops_held
 from modqn.tree import committed, where_leading
 
 PLOT_EVERY_S = 300.0
@@ -187,20 +188,33 @@ def train_runs(jobs: Sequence[Job], progress: bool = True) -> list[Path]:
     _check_trainable_together(jobs, [spec for spec, _ in prepared])
     folders = []
     with contextlib.ExitStack() as holding:
-        for job, (spec, modules) in zip(jobs, prepared, strict=True):
-            folders.append(open_run_folder(job, spec, modules, holding))
         try:
-            _train_in_folders(folders, prepared[0][0], progress)
-        except Exception as error:
-            close_stores(folders)
-            reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
-            for folder in folders:
-                mark_failed(folder.job.out, reason)
-            if isinstance(error, OSError):
-                names = ", ".join(str(f.job.out) for f in folders)
-                raise ckpt.RunError(f"{names}: training failed ({reason})") from error
+            for job, (spec, modules) in zip(jobs, prepared, strict=True):
+                with stops_held():  # a folder whose run.json is written is in `folders`
+                    folders.append(open_run_folder(job, spec, modules, holding))
+            _train_or_mark_failed(folders, prepared[0][0], progress)
+        except KeyboardInterrupt:  # the training loop marks its own stops; these came before
+            with sigint_ignored():
+                close_stores(folders)
+                for folder in folders:
+                    mark_interrupted(folder.job.out)
             raise
     return [job.out for job in jobs]
+
+
+def _train_or_mark_failed(folders: list[RunFolder], spec: EnvSpec, progress: bool) -> None:
+    """`_train_in_folders`; an error marks every folder failed, with the reason."""
+    try:
+        _train_in_folders(folders, spec, progress)
+    except Exception as error:
+        close_stores(folders)
+        reason = ckpt.describe_error(error) if isinstance(error, OSError) else str(error)
+        for folder in folders:
+            mark_failed(folder.job.out, reason)
+        if isinstance(error, OSError):
+            names = ", ".join(str(f.job.out) for f in folders)
+            raise ckpt.RunError(f"{names}: training failed ({reason})") from error
+        raise
 
 
 def _check_job(job: Job) -> tuple[EnvSpec, dict]:
@@ -247,13 +261,23 @@ def _check_trainable_together(jobs: Sequence[Job], specs: Sequence[EnvSpec]) -> 
 def _start(folder: RunFolder, trainer: MemberTrainer, columns: list[str]):
     """`folder`'s training state and best params: restored from its newest checkpoint, or
     fresh (with its initial modules); its metrics.csv and run.json agree with that step."""
-    config, tc = folder.job.config, folder.job.config.train
+    tc = folder.job.config.train
     seeds = len(folder.seed_ids)
     # Committed to its device, as restored checkpoints are: fresh and resumed runs then call
     # the same compiled program.
     state = committed(trainer.init(seed_keys(folder.info["seed"], seeds)))
     if folder.store is None:
         folder.store = ckpt.CheckpointStore(folder.job.out, keep=tc.keep_checkpoints)
+    # A stop waits for the restore, its fallbacks and run.json: the newest checkpoint left in
+    # checkpoints/ is then the one the run stands at, which the message names.
+    with stops_held():
+        return _restore_or_begin(folder, state, columns)
+
+
+def _restore_or_begin(folder: RunFolder, state, columns: list[str]):
+    """`_start`'s part after the fresh state: the restore, or the fresh run's folder."""
+    config, tc = folder.job.config, folder.job.config.train
+    seeds = len(folder.seed_ids)
     restored = folder.store.restore_latest(state, state.learner.params) if folder.resuming else None
     if restored is None:  # a fresh run, or one stopped before its first checkpoint
         if tc.init_modules:
@@ -346,14 +370,16 @@ def _train_in_folders(
             step += tc.chunk_steps
             best_params = _select_seeds(jnp.asarray(take), state.learner.params, best_params)
             timing = _timing(trainer, members, tc.chunk_steps, first_chunk_s, timed_s, timed_chunks)
-            for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
-                meta = {"step": step, "best_score": folder.best_score, "episodes": folder.counts}
-                mine = _members(state, int(a), int(b), members)  # its params are part of it
-                best = _members(best_params, int(a), int(b), members)
-                folder.store.save(step, mine, mine.learner.params, best, meta)
-                folder.step = folder.info["steps_done"] = step
-                folder.info["timing"] = timing
-                ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
+            with stops_held():  # a stop waits for the step's saves and run.json
+                for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
+                    score, counts = folder.best_score, folder.counts
+                    meta = {"step": step, "best_score": score, "episodes": counts}
+                    mine = _members(state, int(a), int(b), members)  # its params are part of it
+                    best = _members(best_params, int(a), int(b), members)
+                    folder.store.save(step, mine, mine.learner.params, best, meta)
+                    folder.step = folder.info["steps_done"] = step
+                    folder.info["timing"] = timing
+                    ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
             elapsed = time.perf_counter() - chunk_started
             if first_chunk_s is None:
                 first_chunk_s = elapsed
