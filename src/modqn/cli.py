@@ -77,6 +77,10 @@ class TrainArgs:
     config.json) where they keep the shapes of the training state."""
     progress: bool = True
     """Show a progress bar."""
+    log: tuple[str, ...] = ()
+    """Live training curves: tensorboard (event files in OUT/logs/tensorboard) and/or wandb
+    (Weights & Biases; WANDB_MODE=offline for no network), each from its extra, e.g.
+    pip install 'modqn[tensorboard]'. A resumed run keeps its backends unless given."""
 
 
 @dataclass
@@ -180,6 +184,14 @@ def env_flag(argv: list[str]) -> list[str]:
     ]
 
 
+def logged_backends(run: Path) -> tuple[str, ...]:
+    """The `--log` backends a run logged to, which its resume keeps."""
+    from modqn.host.live_log import LOGGED_STEPS
+
+    path = Path(run) / "logs" / LOGGED_STEPS
+    return tuple(json.loads(path.read_text())) if path.is_file() else ()
+
+
 def _train(argv: list[str]) -> None:
     argv = env_flag(argv)
     pre = argparse.ArgumentParser(add_help=False)
@@ -196,6 +208,7 @@ def _train(argv: list[str]) -> None:
             variant=info.get("variant", "dv"),
             seeds=len(info["seeds"]),
             seed=info["seed"],
+            log=logged_backends(known.resume),
         )
     else:
         default = TrainArgs(config=Config.preset_named(known.preset or "quick"))
@@ -220,6 +233,7 @@ def _train(argv: list[str]) -> None:
             force=args.force,
             progress=args.progress,
             accept_config_changes=args.accept_config_changes,
+            log=args.log,
         )
     except KeyboardInterrupt as stop:
         from modqn.host.parallel import steps_done

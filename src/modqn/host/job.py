@@ -13,7 +13,8 @@ from modqn.config import Config
 @dataclasses.dataclass(frozen=True)
 class Job:
     """`seeds` seeds of `config` from seed `seed`, trained into the run folder `out`; `name`
-    labels its progress bar and its worker's log."""
+    labels its progress bar and its worker's log; `log` names the backends of its live
+    curves (`modqn.host.loggers.BACKENDS`)."""
 
     name: str
     config: Config
@@ -23,6 +24,7 @@ class Job:
     resume: bool = False
     force: bool = False
     accept_config_changes: bool = False
+    log: tuple[str, ...] = ()
 
     def to_json(self) -> str:
         return json.dumps(
@@ -33,4 +35,11 @@ class Job:
     @classmethod
     def from_json(cls, text: str) -> Job:
         data = json.loads(text)
-        return cls(**data | {"config": Config.from_dict(data["config"]), "out": Path(data["out"])})
+        return cls(
+            **data
+            | {
+                "config": Config.from_dict(data["config"]),
+                "out": Path(data["out"]),
+                "log": tuple(data.get("log", ())),
+            }
+        )

@@ -26,6 +26,8 @@ from modqn.envs import EnvSpec, is_jax_env
 from modqn.envs import make as make_env
 from modqn.host import checkpoint as ckpt
 from modqn.host.job import Job
+from modqn.host.live_log import LiveLog
+from modqn.host.loggers import check_backends
 from modqn.host.metrics import (
     _append_metrics,
     _metrics_text,
@@ -154,6 +156,7 @@ def train_run(
     force: bool = False,
     progress: bool = True,
     accept_config_changes: bool = False,
+    log: tuple[str, ...] = (),
 ) -> Path:
     """Train `seeds` seeds of `config` in one program (`train.seed_layout` on each device, the
     seeds spread over the local devices), writing the run folder `out`. A resume refuses a
@@ -162,9 +165,12 @@ def train_run(
 
     A fresh run starts the modules of `train.init_modules` (online and target networks) from
     the runs named there; a resumed run continues from its own checkpoint (or, stopped before
-    its first one, loads them then).
+    its first one, loads them then). `log` names the backends that show its curves live
+    (`modqn.host.loggers`): metrics.csv stays the run's record.
     """
-    job = Job(Path(out).name, config, Path(out), seeds, seed, resume, force, accept_config_changes)
+    job = Job(
+        Path(out).name, config, Path(out), seeds, seed, resume, force, accept_config_changes, log
+    )
     return train_runs([job], progress)[0]
 
 
@@ -201,6 +207,7 @@ def _check_job(job: Job) -> tuple[EnvSpec, dict]:
     or unusable one fails before any work), its config against the environment's spec; and
     its initial modules, loaded now, so that a bad source never costs an existing run."""
     check_run_args(job.seeds, job.seed, job.resume, job.force)
+    check_backends(job.log)
     config, tc = job.config, job.config.train
     spec = env_spec(config)
     config.check_for(spec)
@@ -315,22 +322,26 @@ def _train_in_folders(
     bar = TrainProgress(
         progress, {f.job.name: (tc.total_steps, step) for f in folders}, spec.objectives
     )
+    live = []  # opened one by one: an open that fails closes those before it
     interrupted = False
     last_plot, plotted_step = time.perf_counter(), None
     first_chunk_s, timed_s, timed_chunks = None, 0.0, 0
     try:
+        for folder in folders:
+            live.append(LiveLog(folder, folder.job.log, spec.objectives))
         while step < until:
             chunk_started = time.perf_counter()
             state, metrics = _run_chunk_checked(
                 trainer, state, step, folders, bounds, tc.chunk_steps
             )
             host_metrics = jax.tree.map(np.asarray, metrics)
-            take = []
+            take, chunk_rows = [], []
             for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
                 mine = jax.tree.map(lambda x, a=a, b=b: x[a:b], host_metrics)
                 new_rows = episode_rows(mine, step, tc.num_envs, folder.seed_ids, folder.counts)
                 _append_metrics(folder.metrics_path, new_rows)
-                folder.rows += [dict(zip(columns, map(str, r), strict=True)) for r in new_rows]
+                chunk_rows.append([dict(zip(columns, map(str, r), strict=True)) for r in new_rows])
+                folder.rows += chunk_rows[-1]
                 window = folder.job.config.train.best_window
                 chosen, folder.best_score = select_best(
                     _recent_totals(folder.rows, folder.seed_ids, window), folder.best_score, window
@@ -353,6 +364,9 @@ def _train_in_folders(
             else:
                 timed_s, timed_chunks = timed_s + elapsed, timed_chunks + 1
             steps_per_s = tc.chunk_steps / elapsed
+            for log, rows, a, b in zip(live, chunk_rows, bounds[:-1], bounds[1:], strict=True):
+                mine = jax.tree.map(lambda x, a=a, b=b: x[a:b], host_metrics)
+                log.log_chunk(step, rows, mine, steps_per_s)
             for folder in folders:
                 bar.advance(folder.job.name, tc.chunk_steps, steps_per_s, folder.rows)
             if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
@@ -370,6 +384,8 @@ def _train_in_folders(
                     folder.info["status"] = "interrupted"
                     ckpt.write_json_atomic(folder.job.out / "run.json", folder.info)
             close_stores(folders)
+            for log in live:
+                log.close()
             bar.close()
     timing = _timing(trainer, members, tc.chunk_steps, first_chunk_s, timed_s, timed_chunks)
     for folder in folders:
