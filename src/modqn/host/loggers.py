@@ -7,6 +7,7 @@ import dataclasses
 import importlib
 import json
 import os
+import secrets
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Protocol
@@ -81,9 +82,9 @@ class WandbLogger:
     def __init__(self, target: LogTarget):
         import wandb
 
-        directory = target.folder / "logs" / "wandb"
+        directory = target.folder / "logs"  # W&B writes into its folder wandb there
         directory.mkdir(parents=True, exist_ok=True)
-        ids_path = target.folder / "logs" / "wandb_ids.json"
+        ids_path = directory / "wandb_ids.json"
         ids = json.loads(ids_path.read_text()) if ids_path.exists() else {}
         self.skip_through = target.logged_step
         self.runs = {}
@@ -91,13 +92,13 @@ class WandbLogger:
             run = wandb.init(
                 project=os.environ.get("WANDB_PROJECT") or "modqn",
                 dir=str(directory),
-                id=ids.setdefault(str(s), wandb.util.generate_id()),
+                id=ids.setdefault(str(s), secrets.token_hex(4)),
                 name=f"{target.name}/seed_{s}",
                 group=os.environ.get("WANDB_RUN_GROUP") or target.name,
                 config=target.config | {"seed": s},
                 resume="allow",
                 reinit="create_new",
-                settings=wandb.Settings(console="off", silent=True, x_save_requirements=False),
+                settings=wandb.Settings(console="off", silent=True),
             )
             run.define_metric("env_step")
             run.define_metric("*", step_metric="env_step")
