@@ -128,12 +128,12 @@ def test_the_jitted_loop_logs_metrics_csv_and_a_resume_continues_without_a_step_
         board, history = tensorboard_scalars(run, seed), wandb_history(run, seed)
         assert_episodes_match(board, rows, lambda x: float(np.float32(x)))
         assert_episodes_match(history, rows)
-        # Per chunk: the smoke preset's epsilon, 1 to 0.1 over 200 steps.
-        epsilon = [(100, 0.55), (200, 0.1), (300, 0.1), (400, 0.1)]
-        assert history["train/epsilon"] == epsilon
-        assert [s for s, _ in board["train/epsilon"]] == [100, 200, 300, 400]
-        np.testing.assert_allclose([v for _, v in board["train/epsilon"]], [0.55, 0.1, 0.1, 0.1])
         for logged in (board, history):
+            # Per chunk: the smoke preset's epsilon (in float32, as acting computes it), 1 to
+            # 0.1 over its first 200 steps.
+            steps, epsilon = zip(*logged["train/epsilon"], strict=True)
+            assert steps == (100, 200, 300, 400)
+            np.testing.assert_allclose(epsilon, [0.55, 0.1, 0.1, 0.1], rtol=1e-6)
             assert [s for s, _ in logged["train/loss"]] == [100, 200, 300, 400]
             for step, loss in logged["train/loss"]:
                 parts = [
