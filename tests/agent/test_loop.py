@@ -201,3 +201,30 @@ def test_replay_keeps_every_objective_reward(init, chunk):
     # Stored plain (uncoupled) and in order: they add up to the episode's running returns.
     assert not np.any(metrics.done)
     np.testing.assert_allclose(np.cumsum(stored, axis=0), metrics.episode_return[:, 0], atol=1e-5)
+
+
+def test_losses_are_the_next_updates_on_their_own_minibatch_and_change_nothing(
+    seeds_trainer, seeds_init, seeds_chunk
+):
+    from modqn.agent import replay as replay_lib
+    from modqn.agent.learner import LOSS_NAMES, make_update
+    from modqn.agent.loop import LOSSES_KEY
+    from modqn.agent.networks import make_network
+    from modqn.envs import make as make_env
+
+    state = seeds_init(jax.random.PRNGKey(1))
+    for c in range(4):  # past learning_starts: the networks have learned
+        state, _ = seeds_chunk(state, jnp.int32(c * SEEDS_CONFIG.train.chunk_steps))
+    before = jax.tree.map(jnp.copy, state)
+    losses = jax.jit(seeds_trainer.losses)(state)
+    assert _same(state, before)
+    network = make_network(SEEDS_CONFIG.network, make_env(SEEDS_CONFIG.env).spec)
+    batch = replay_lib.sample(
+        state.replay, jax.random.fold_in(state.key, LOSSES_KEY), SEEDS_CONFIG.train.batch_size
+    )
+    _, metrics = jax.jit(make_update(SEEDS_CONFIG, network))(state.learner, batch, True)
+    assert losses.shape == (3, 3)
+    np.testing.assert_allclose(
+        losses, np.stack([metrics[name] for name in LOSS_NAMES]), rtol=1e-6, atol=1e-7
+    )
+    assert np.all(np.asarray(losses[0]) > 0)  # L^Q of networks still learning

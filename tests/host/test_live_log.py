@@ -14,7 +14,7 @@ from modqn.cli import main
 from modqn.config import Config
 from modqn.host import loggers
 from modqn.host.job import Job
-from modqn.host.live_log import LOGGED_STEPS, LiveLog, chunk_values
+from modqn.host.live_log import LOGGED_STEPS, LiveLog, loss_values
 from modqn.host.run_folder import RunFolder
 
 TRAIN = ["train", "--preset", "smoke", "--no-progress"]
@@ -189,23 +189,18 @@ def test_a_missing_package_or_an_unknown_backend_fails_before_any_work(
         assert message in capsys.readouterr().err and not out.exists()
 
 
-def test_chunk_values_average_the_iterations_that_learned():
-    learned = np.array([False, True, True])
-    losses = np.zeros((3, 3, 2), np.float32)
-    losses[1] = [[1.0, 2.0], [0.5, 0.0], [0.25, 0.0]]
-    losses[2] = [[3.0, 4.0], [1.5, 0.0], [0.75, 1.0]]
-    losses[0] = 100.0  # an iteration that did not learn counts for nothing
-    values = chunk_values(learned, losses, ("a", "b"))
-    assert values == {
-        "train/loss_q_a": 2.0,
-        "train/loss_q_b": 3.0,
-        "train/loss_decision_value_a": 1.0,
+def test_loss_values_name_each_objective_and_sum_what_the_variant_minimises():
+    losses = np.array([[1.0, 2.0], [0.5, 0.0], [0.25, 0.125]], np.float32)  # [3, O]
+    parts = {
+        "train/loss_q_a": 1.0,
+        "train/loss_q_b": 2.0,
+        "train/loss_decision_value_a": 0.5,
         "train/loss_decision_value_b": 0.0,
-        "train/loss_scaling_a": 0.5,
-        "train/loss_scaling_b": 0.5,
-        "train/loss": 7.0,
+        "train/loss_scaling_a": 0.25,
+        "train/loss_scaling_b": 0.125,
     }
-    assert chunk_values(np.array([False]), losses[:1], ("a", "b")) == {}
+    assert loss_values(losses, ("a", "b"), True) == parts | {"train/loss": 3.875}
+    assert loss_values(losses, ("a", "b"), False) == parts | {"train/loss": 3.0}
 
 
 class Recorder:

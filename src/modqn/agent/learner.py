@@ -143,6 +143,36 @@ def make_update(
     return update
 
 
+LOSS_NAMES = ("loss_q", "loss_decision_value", "loss_scaling")
+"""The per-objective losses of section "Learning" that `make_losses` gives, in its order:
+L^Q_i, L^D_i and L^d_i (`modqn.agent.losses.modqn_loss`'s metrics of those names)."""
+
+
+def make_losses(
+    config: Config, network: Network
+) -> Callable[[LearnerState, Transition, jax.Array], jax.Array]:
+    """losses(learner_state, batch, learn_decision_values) -> [3, O]: LOSS_NAMES of the
+    networks as they are on one minibatch, as the update computes them, with no update: what
+    a training's live curves show."""
+
+    def losses(state: LearnerState, batch: Transition, learn_decision_values) -> jax.Array:
+        online_t, target_t = network.apply_sets((state.params, state.target_params), batch.obs_t)
+        online_tm1 = network.apply(state.params, batch.obs_tm1)
+        _, metrics = modqn_loss(
+            online_tm1,
+            online_t,
+            target_t,
+            batch.action,
+            batch.reward,
+            batch.terminated,
+            config.train,
+            learn_decision_values,
+        )
+        return jnp.stack([metrics[name] for name in LOSS_NAMES])
+
+    return losses
+
+
 def update_target(state: LearnerState) -> LearnerState:
     """Hard target update theta^- <- theta, every K steps (section "Learning": the target
     network "is updated only each K iterations"; K = 1,000 in the table of section

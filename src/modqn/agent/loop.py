@@ -25,7 +25,13 @@ import jax.numpy as jnp
 from flax import struct
 
 from modqn.agent import replay as replay_lib
-from modqn.agent.learner import LearnerState, init_learner, make_update, update_target
+from modqn.agent.learner import (
+    LearnerState,
+    init_learner,
+    make_losses,
+    make_update,
+    update_target,
+)
 from modqn.agent.networks import make_network
 from modqn.agent.scalarization import select_action
 from modqn.config import Config, learns_decision_values
@@ -51,20 +57,16 @@ class TrainState:
 
 
 class StepMetrics(NamedTuple):
-    """Per-iteration output; rows with `done` describe a finished episode. `learned` and
-    `losses` are set once the iteration has learned (`record` leaves them None)."""
+    """Per-iteration output; rows with `done` describe a finished episode."""
 
     done: jax.Array  # [N] bool
     episode_return: jax.Array  # [N, O]
     episode_length: jax.Array  # [N]
     mean_decision_value: jax.Array  # [N, O]
-    learned: jax.Array | None = None  # [] bool: whether the iteration's updates ran
-    losses: jax.Array | None = None  # [3, O] LOSS_NAMES' mean over its updates (0 if none ran)
 
 
-LOSS_NAMES = ("loss_q", "loss_decision_value", "loss_scaling")
-"""The per-objective losses of section "Learning" that `StepMetrics.losses` holds, in its
-order: L^Q_i, L^D_i, L^d_i (`modqn.agent.losses.modqn_loss`'s metrics)."""
+LOSSES_KEY = 0x1055
+"""Folded into a state's key for the minibatch of `Trainer.losses`."""
 
 
 def linear_epsilon(config: Config, t: jax.Array) -> jax.Array:
@@ -86,10 +88,13 @@ class Trainer(NamedTuple):
     # The algorithm box's pieces, for loops that step their environments elsewhere (the host
     # loop): act(state, key, t) -> (actions [N], d [N, O]); record(state, actions, d, reward,
     # terminated, truncated, next_obs) -> (state, metrics, done); learn_and_update_target(state,
-    # key, t) -> (state, learned, losses).
+    # key, t) -> state.
     act: Callable[..., tuple[jax.Array, jax.Array]]
     record: Callable[..., tuple[TrainState, StepMetrics, jax.Array]]
-    learn_and_update_target: Callable[..., tuple[TrainState, jax.Array, jax.Array]]
+    learn_and_update_target: Callable[[TrainState, jax.Array, jax.Array], TrainState]
+    # losses(state) -> [3, O]: `modqn.agent.learner.LOSS_NAMES` on a minibatch of the state's
+    # replay memory (its own key; the state is left as it is), for the live curves.
+    losses: Callable[[TrainState], jax.Array]
 
 
 def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
@@ -106,6 +111,7 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
     config.check_for(spec)
     network = make_network(config.network, spec)
     update = make_update(config, network)
+    minibatch_losses = make_losses(config, network)
     n = tc.num_envs
     updates_per_iteration = max(1, n // tc.train_period)
     iterations_per_chunk = tc.chunk_steps // n  # TrainConfig checks both divide exactly
@@ -211,41 +217,31 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         )
         return state.replace(env_state=env_state, obs=obs), metrics
 
-    no_losses = jnp.zeros((len(LOSS_NAMES), spec.num_objectives), jnp.float32)
-
-    def learn(state: TrainState, key: jax.Array) -> tuple[TrainState, jax.Array]:
-        """`updates_per_iteration` gradient steps, each on one shared minibatch, and their
-        mean losses ([3, O]). MODQN learns no decision values, unless `decision_value_losses`
-        is 'always'."""
+    def learn(state: TrainState, key: jax.Array) -> TrainState:
+        """`updates_per_iteration` gradient steps, each on one shared minibatch. MODQN learns
+        no decision values, unless `decision_value_losses` is 'always'."""
         learn_dv = learns_decision_values(state.use_decision_values, tc.decision_value_losses)
 
-        def one_update(i, carry):
-            learner_state, loss_sum = carry
+        def one_update(i, learner_state):
             batch = replay_lib.sample(state.replay, jax.random.fold_in(key, i), tc.batch_size)
-            learner_state, metrics = update(learner_state, batch, learn_dv)
-            return learner_state, loss_sum + jnp.stack([metrics[name] for name in LOSS_NAMES])
+            learner_state, _ = update(learner_state, batch, learn_dv)
+            return learner_state
 
-        learner_state, loss_sum = jax.lax.fori_loop(
-            0, updates_per_iteration, one_update, (state.learner, no_losses)
-        )
-        return state.replace(learner=learner_state), loss_sum / updates_per_iteration
+        learner_state = jax.lax.fori_loop(0, updates_per_iteration, one_update, state.learner)
+        return state.replace(learner=learner_state)
 
-    def learn_and_update_target(
-        state: TrainState, key: jax.Array, t: jax.Array
-    ) -> tuple[TrainState, jax.Array, jax.Array]:
+    def learn_and_update_target(state: TrainState, key: jax.Array, t: jax.Array) -> TrainState:
         """After the step from global step t: learn every train_period steps once warm, and
-        copy the target networks every target_update_period steps. Returns the state, whether
-        it learned, and the losses of its updates ([3, O], zero if none ran)."""
+        copy the target networks every target_update_period steps."""
         t_next = t + n
         learn_now = (t_next >= tc.learning_starts) & (
             t_next // tc.train_period > t // tc.train_period
         )
-        state, losses = jax.lax.cond(learn_now, learn, lambda s, _: (s, no_losses), state, key)
+        state = jax.lax.cond(learn_now, learn, lambda s, _: s, state, key)
         target_now = t_next // tc.target_update_period > t // tc.target_update_period
-        state = jax.lax.cond(
+        return jax.lax.cond(
             target_now, lambda s: s.replace(learner=update_target(s.learner)), lambda s: s, state
         )
-        return state, learn_now, losses
 
     def iteration(state: TrainState, t: jax.Array) -> tuple[TrainState, StepMetrics]:
         """One step of the algorithm box, for `num_envs` environments at global step t."""
@@ -253,12 +249,20 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         state = state.replace(key=key)
         actions, d = act(state, act_key, t)
         state, metrics = env_step(state, step_key, actions, d)
-        state, learned, losses = learn_and_update_target(state, learn_key, t)
-        return state, metrics._replace(learned=learned, losses=losses)
+        state = learn_and_update_target(state, learn_key, t)
+        return state, metrics
 
     def run_chunk(state: TrainState, t0: jax.Array) -> tuple[TrainState, StepMetrics]:
         steps = t0 + n * jnp.arange(iterations_per_chunk, dtype=jnp.int32)
         return jax.lax.scan(iteration, state, steps)
+
+    def losses(state: TrainState) -> jax.Array:
+        """The losses the next update would minimise, on a minibatch drawn from a key of its
+        own: taking no key from the state, they change nothing of the training."""
+        key = jax.random.fold_in(state.key, LOSSES_KEY)
+        batch = replay_lib.sample(state.replay, key, tc.batch_size)
+        learn_dv = learns_decision_values(state.use_decision_values, tc.decision_value_losses)
+        return minibatch_losses(state.learner, batch, learn_dv)
 
     def train(key: jax.Array) -> tuple[TrainState, StepMetrics]:
         starts = tc.chunk_steps * jnp.arange(num_chunks, dtype=jnp.int32)
@@ -273,6 +277,7 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         act,
         record,
         learn_and_update_target,
+        losses,
     )
 
 

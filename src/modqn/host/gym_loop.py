@@ -119,11 +119,9 @@ class HostTrainer:
             state, actions, d, reward, terminated, truncated, last_obs
         )
         key, learn_key, act_key = jax.random.split(state.key, 3)
-        state, learned, losses = self.trainer.learn_and_update_target(
-            state.replace(key=key, obs=obs), learn_key, t
-        )
+        state = self.trainer.learn_and_update_target(state.replace(key=key, obs=obs), learn_key, t)
         next_actions, next_d = self.trainer.act(state, act_key, t + self.num_envs)
-        return state, metrics._replace(learned=learned, losses=losses), next_actions, next_d
+        return state, metrics, next_actions, next_d
 
     def _start_episodes(self, states, t0: int):
         """Fresh environments and episodes (a new run, or a resumed one: episodes in flight

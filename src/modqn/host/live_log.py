@@ -9,7 +9,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from modqn.agent.loop import LOSS_NAMES, StepMetrics, linear_epsilon
+from modqn.agent.learner import LOSS_NAMES
+from modqn.agent.loop import linear_epsilon
 from modqn.host import checkpoint as ckpt
 from modqn.host.loggers import BACKENDS, LogTarget
 from modqn.host.run_folder import RunFolder
@@ -28,21 +29,18 @@ def episode_values(row: dict, objectives: Sequence[str]) -> dict[str, float]:
     return values
 
 
-def chunk_values(
-    learned: np.ndarray, losses: np.ndarray, objectives: Sequence[str]
+def loss_values(
+    losses: np.ndarray, objectives: Sequence[str], learns_decision_values: bool
 ) -> dict[str, float]:
-    """One seed's mean losses over the iterations of a chunk that learned (learned [T] bool,
-    losses [T, 3, O]): each objective's L^Q, L^D and L^d, and their sum `train/loss` (the loss
-    MODQN-DV minimises); nothing where no iteration learned."""
-    if not learned.any():
-        return {}
-    mean = losses[learned].mean(axis=0)  # [3, O]
+    """One seed's losses at a chunk's end ([3, O], `Trainer.losses`): each objective's L^Q,
+    L^D and L^d, and `train/loss`, the loss that training minimises (section "Learning"):
+    the sum of them all, or of the L^Q alone for a variant that learns no decision values."""
     values = {
-        f"train/{name}_{o}": float(mean[i, j])
+        f"train/{name}_{o}": float(losses[i, j])
         for i, name in enumerate(LOSS_NAMES)
         for j, o in enumerate(objectives)
     }
-    values["train/loss"] = float(mean.sum())
+    values["train/loss"] = float(losses.sum() if learns_decision_values else losses[0].sum())
     return values
 
 
@@ -79,11 +77,11 @@ class LiveLog:
         return episode_values(row, self.objectives)
 
     def log_chunk(
-        self, step: int, rows: list[dict], metrics: StepMetrics, steps_per_s: float
+        self, step: int, rows: list[dict], losses: np.ndarray | None, steps_per_s: float
     ) -> None:
         """A chunk ending at `step`: its episodes (metrics.csv's `rows`), then per seed its
-        losses (`metrics` [S, T, ...] on the host), epsilon, steps per second, and model
-        selection's score of the recent episodes and best score so far."""
+        losses at the end ([S, 3, O]), epsilon, steps per second, and model selection's score
+        of the recent episodes and best score so far."""
         config = self.folder.job.config
         window = config.train.best_window
         epsilon = float(linear_epsilon(config, step))
@@ -91,10 +89,11 @@ class LiveLog:
             for row in rows:
                 logger.log(int(row["seed"]), int(row["env_step"]), self._episode(row))
             for i, seed in enumerate(self.folder.seed_ids):
-                values = chunk_values(
-                    np.asarray(metrics.learned[i]), np.asarray(metrics.losses[i]), self.objectives
-                )
-                values |= {"train/epsilon": epsilon, "train/steps_per_s": steps_per_s}
+                values = {"train/epsilon": epsilon, "train/steps_per_s": steps_per_s}
+                if losses is not None:
+                    values |= loss_values(
+                        losses[i], self.objectives, config.train.learns_decision_values
+                    )
                 totals = [float(r["total"]) for r in self.folder.rows if int(r["seed"]) == seed]
                 if len(totals) >= window:
                     values["selection/recent_total"] = float(np.mean(totals[-window:]))

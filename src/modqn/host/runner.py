@@ -22,7 +22,7 @@ from modqn.config import (
     ConfigError,
     EvalConfig,
 )
-from modqn.envs import EnvSpec, is_jax_env
+from modqn.envs import BoundEnv, EnvSpec, is_jax_env
 from modqn.envs import make as make_env
 from modqn.host import checkpoint as ckpt
 from modqn.host.job import Job
@@ -131,6 +131,15 @@ def _compiled(config: Config, members: int):
         over_devices(per_device, mesh), donate_argnums=0, compiler_options=compiler_options(mesh)
     )
     return init, run_chunk
+
+
+@functools.lru_cache(maxsize=8)
+def member_losses(config: Config) -> Callable:
+    """Jitted `losses(states)` -> [M, 3, O] of a batch of members of `config`, a shared
+    config (`Trainer.losses`): the live curves' losses, a program of their own, so that the
+    training's is the same with or without them."""
+    env = None if is_jax_env(config.env.id) else BoundEnv(None, None, env_spec(config))
+    return jax.jit(jax.vmap(make_train(config, env).losses))
 
 
 # One program each, stored in the compilation cache, instead of one small program per leaf.
@@ -323,6 +332,8 @@ def _train_in_folders(
         progress, {f.job.name: (tc.total_steps, step) for f in folders}, spec.objectives
     )
     live = []  # opened one by one: an open that fails closes those before it
+    logging = any(folder.job.log for folder in folders)
+    shared = shared_config(folders[0].job.config)
     interrupted = False
     last_plot, plotted_step = time.perf_counter(), None
     first_chunk_s, timed_s, timed_chunks = None, 0.0, 0
@@ -335,6 +346,8 @@ def _train_in_folders(
                 trainer, state, step, folders, bounds, tc.chunk_steps
             )
             host_metrics = jax.tree.map(np.asarray, metrics)
+            # Before the state is saved (and donated to the next chunk).
+            losses = np.asarray(member_losses(shared)(state)) if logging else None
             take, chunk_rows = [], []
             for folder, a, b in zip(folders, bounds[:-1], bounds[1:], strict=True):
                 mine = jax.tree.map(lambda x, a=a, b=b: x[a:b], host_metrics)
@@ -365,8 +378,7 @@ def _train_in_folders(
                 timed_s, timed_chunks = timed_s + elapsed, timed_chunks + 1
             steps_per_s = tc.chunk_steps / elapsed
             for log, rows, a, b in zip(live, chunk_rows, bounds[:-1], bounds[1:], strict=True):
-                mine = jax.tree.map(lambda x, a=a, b=b: x[a:b], host_metrics)
-                log.log_chunk(step, rows, mine, steps_per_s)
+                log.log_chunk(step, rows, None if losses is None else losses[a:b], steps_per_s)
             for folder in folders:
                 bar.advance(folder.job.name, tc.chunk_steps, steps_per_s, folder.rows)
             if time.perf_counter() - last_plot > PLOT_EVERY_S:  # a live curve for long runs
