@@ -22,6 +22,7 @@ def train(
     resume: bool = False,
     force: bool = False,
     progress: bool = False,
+    log: tuple[str, ...] = (),
 ) -> Run:
     """Train MODQN-DV (or MODQN, `config.train.decision_values=False`) into the run folder
     `out` and return the run, loaded at its best checkpoint.
@@ -30,7 +31,8 @@ def train(
     Gymnasium / MO-Gymnasium id, which trains through the host loop), or a JAX environment
     object of the protocol (`modqn.envs.protocol`), registered under its spec's id, which must
     be its own, so that the run can be loaded in this process (in another, register it again:
-    `modqn.envs.register(id, modqn.envs.registry.Fixed(env, params))`).
+    `modqn.envs.register(id, modqn.envs.registry.Fixed(env, params))`). `log`: the backends
+    of its live training curves, as `modqn train --log` (tensorboard, wandb).
     """
     config = config or Config.quick()
     if isinstance(env, str):
@@ -42,7 +44,14 @@ def train(
     from modqn.host.runner import train_run
 
     path = train_run(
-        config, Path(out), seeds=seeds, seed=seed, resume=resume, force=force, progress=progress
+        config,
+        Path(out),
+        seeds=seeds,
+        seed=seed,
+        resume=resume,
+        force=force,
+        progress=progress,
+        log=tuple(log),
     )
     return load_run(path)
 

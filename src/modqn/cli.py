@@ -132,6 +132,8 @@ class ReproduceArgs:
     """Environment steps per run in place of the preset's: a shorter first try (more resumes)."""
     decision_value_losses: DecisionValueLosses = "variant"
     """variant: MODQN learns no decision values (the paper); always: MODQN's learn as MODQN-DV's."""
+    log: tuple[str, ...] = ()
+    """Live training curves of both variants, as `modqn train --log` (tensorboard, wandb)."""
 
 
 @dataclass
@@ -284,6 +286,7 @@ def _reproduce(argv: list[str]) -> None:
             parallel=args.parallel,
             decision_value_losses=args.decision_value_losses,
             steps=args.steps,
+            log=args.log,
         )
     except KeyboardInterrupt as stop:
         raise Interrupted(

@@ -117,10 +117,10 @@ def test_the_jitted_loop_logs_metrics_csv_and_a_resume_continues_without_a_step_
     (run / "logs" / LOGGED_STEPS).write_text(json.dumps(logged | {"tensorboard": 250}))
 
     # The resume keeps the run's backends.
-    assert main(["train", "--resume", str(run), "--train.total-steps", "400", "--no-progress"]) == 0
+    assert main(["train", "--resume", str(run), "--train.total-steps", "300", "--no-progress"]) == 0
     assert json.loads((run / "logs" / LOGGED_STEPS).read_text()) == {
-        "tensorboard": 400,
-        "wandb": 400,
+        "tensorboard": 300,
+        "wandb": 300,
     }
     for seed in (0, 1):
         rows = csv_rows(run, seed)
@@ -132,9 +132,9 @@ def test_the_jitted_loop_logs_metrics_csv_and_a_resume_continues_without_a_step_
             # Per chunk: the smoke preset's epsilon (in float32, as acting computes it), 1 to
             # 0.1 over its first 200 steps.
             steps, epsilon = zip(*logged["train/epsilon"], strict=True)
-            assert steps == (100, 200, 300, 400)
-            np.testing.assert_allclose(epsilon, [0.55, 0.1, 0.1, 0.1], rtol=1e-6)
-            assert [s for s, _ in logged["train/loss"]] == [100, 200, 300, 400]
+            assert steps == (100, 200, 300)
+            np.testing.assert_allclose(epsilon, [0.55, 0.1, 0.1], rtol=1e-6)
+            assert [s for s, _ in logged["train/loss"]] == [100, 200, 300]
             for step, loss in logged["train/loss"]:
                 parts = [
                     dict(logged[f"train/{n}_{o}"])[step]
@@ -213,7 +213,7 @@ class Recorder:
         Recorder.opened.append(self)
 
     def log(self, seed, step, values):
-        self.calls.append((seed, step, values["episode/total"]))
+        self.calls.append((seed, step, dict(values)))
 
     def flush(self):
         self.calls.append("flush")
@@ -251,8 +251,16 @@ def test_a_backend_new_to_a_resumed_run_gets_the_episodes_it_lacks(tmp_path, mon
     live = LiveLog(folder, ["recorder"], OBJECTIVES)
     (recorder,) = Recorder.opened
     assert (recorder.target.resume_step, recorder.target.logged_step) == (100, 100)
-    assert recorder.target.seeds == (3,) and recorder.target.config["variant"] == "dv"
-    assert recorder.calls == [(3, 150, 15.0), (3, 200, 20.0), "flush"]
+    assert recorder.target.seeds == (3,)
+    assert (recorder.target.config["variant"], recorder.target.config["algorithm"]) == (
+        "dv",
+        "MODQN-DV",
+    )
+    totals = [
+        call if call == "flush" else call[:2] + (call[2]["episode/total"],)
+        for call in recorder.calls
+    ]
+    assert totals == [(3, 150, 15.0), (3, 200, 20.0), "flush"]
     live.close()
     assert recorder.calls[-1] == "close"
     # Where each backend stands, another's entry kept.
@@ -260,3 +268,43 @@ def test_a_backend_new_to_a_resumed_run_gets_the_episodes_it_lacks(tmp_path, mon
         "recorder": 200,
         "tensorboard": 300,
     }
+
+
+def test_reproduce_hands_its_backends_to_both_variants(tmp_path, monkeypatch):
+    from modqn.apps import reproduce
+    from modqn.host import runner
+
+    trained = []
+    monkeypatch.setattr(runner, "train_runs", lambda jobs, progress: trained.extend(jobs))
+    reproduce.train_variants(
+        Config.smoke(), 2, tmp_path, progress=False, parallel="off", log=("tensorboard",)
+    )
+    assert [(job.name, job.log) for job in trained] == [
+        ("dv", ("tensorboard",)),
+        ("nodv", ("tensorboard",)),
+    ]
+    assert Job.from_json(trained[0].to_json()) == trained[0]  # as a worker process reads it
+
+
+def test_a_baselines_episodes_are_logged_under_modqns_names(tmp_path, monkeypatch):
+    import gymnasium
+    import mo_gymnasium  # noqa: F401  (registers deep-sea-treasure-v0)
+
+    from modqn.apps import compare
+
+    monkeypatch.setitem(loggers.BACKENDS, "recorder", loggers.Backend(Recorder, "json", "x"))
+    monkeypatch.setattr(Recorder, "opened", [])
+    setup = compare.EnvSetup("deep-sea-treasure-v0", steps=100, ref_point=(0.0, -25.0))
+    logs, on_episode = compare.baseline_curves("Envelope", setup, 7, tmp_path, ["recorder"])
+    rows = []
+    env = compare.EpisodeLog(gymnasium.make("deep-sea-treasure-v0"), rows, on_episode)
+    env.reset(seed=0)
+    env.step(1)  # down: the first treasure, 0.7, after one step
+    (recorder,) = Recorder.opened
+    assert recorder.target.folder == tmp_path / "runs" / "deep-sea-treasure-v0-Envelope-seed7"
+    assert recorder.target.config == {"algorithm": "Envelope", "env": {"id": setup.id}}
+    assert rows == [(1, 0.699999988079071, -1.0)]
+    ret = float(np.float32(0.7))
+    assert recorder.calls == [
+        (7, 1, {"episode/ret_treasure": ret, "episode/ret_time": -1.0, "episode/total": ret - 1})
+    ]

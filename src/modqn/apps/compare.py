@@ -189,9 +189,10 @@ def make_env(setup: EnvSetup, for_baselines: bool = False):
 
 class EpisodeLog:
     """Factory of a wrapper recording each finished episode's step count and vector return
-    (the training curves of MORL-Baselines' agents, which log only to wandb)."""
+    (the training curves of MORL-Baselines' agents, which log only to wandb), each also handed
+    to `on_episode(steps, ret)` where given (the live curves of `--log`)."""
 
-    def __new__(cls, env, rows: list):
+    def __new__(cls, env, rows: list, on_episode: Callable | None = None):
         import gymnasium
 
         class _EpisodeLog(gymnasium.Wrapper):
@@ -210,6 +211,8 @@ class EpisodeLog:
                 self.ret = reward_vec if self.ret is None else self.ret + reward_vec
                 if terminated or truncated:
                     rows.append((self.steps, *self.ret.tolist()))
+                    if on_episode is not None:
+                        on_episode(self.steps, self.ret)
                     self.ret = None
                 return obs, reward, terminated, truncated, info
 
@@ -339,8 +342,39 @@ def baseline_kwargs(name: str, setup: EnvSetup, preset: Preset, steps: int, seed
     )
 
 
-def train_baseline(name: str, setup: EnvSetup, preset: Preset, steps: int, seed: int):
-    """Train one MORL-Baselines agent; (agent, training curve rows, wall seconds)."""
+def baseline_curves(name: str, setup: EnvSetup, seed: int, out: Path, curves: Sequence[str]):
+    """The `--log` backends of a baseline's run, in out/runs/ENV-NAME-seedS as MODQN's run
+    folder is, and the `on_episode` of its `EpisodeLog` that logs each episode's returns
+    under the names MODQN's runs use (`modqn.host.live_log.episode_values`)."""
+    from modqn.host.loggers import BACKENDS, LogTarget
+
+    folder = out / "runs" / f"{setup.id}-{name}-seed{seed}"
+    config = {"algorithm": name, "env": {"id": setup.id}}
+    target = LogTarget(folder, folder.name, (seed,), config)
+    loggers = [BACKENDS[backend].open(target) for backend in curves]
+    objectives: list[str] = []
+
+    def on_episode(steps: int, ret: np.ndarray) -> None:
+        if not objectives:
+            objectives.extend(objective_names(setup.id, len(ret)))
+        values = {f"episode/ret_{o}": float(r) for o, r in zip(objectives, ret, strict=True)}
+        for logger in loggers:
+            logger.log(seed, steps, values | {"episode/total": float(ret.sum())})
+
+    return loggers, on_episode
+
+
+def train_baseline(
+    name: str,
+    setup: EnvSetup,
+    preset: Preset,
+    steps: int,
+    seed: int,
+    out: Path | None = None,
+    curves: Sequence[str] = (),
+):
+    """Train one MORL-Baselines agent; (agent, training curve rows, wall seconds), its
+    episodes logged live to the `curves` backends."""
     import torch
     from morl_baselines.multi_policy.envelope.envelope import Envelope
     from morl_baselines.multi_policy.gpi_pd.gpi_pd import GPILS
@@ -352,7 +386,8 @@ def train_baseline(name: str, setup: EnvSetup, preset: Preset, steps: int, seed:
     # One thread: two on this 2-core machine shared with other work ran Envelope 5x slower.
     torch.set_num_threads(preset.torch_threads)
     rows: list = []
-    env = EpisodeLog(make_env(setup, for_baselines=True), rows)
+    loggers, on_episode = baseline_curves(name, setup, seed, Path(out or "."), curves)
+    env = EpisodeLog(make_env(setup, for_baselines=True), rows, on_episode if loggers else None)
     env.reset(seed=seed)
     env.action_space.seed(seed)
     start = time.perf_counter()
@@ -371,11 +406,23 @@ def train_baseline(name: str, setup: EnvSetup, preset: Preset, steps: int, seed:
             num_eval_episodes_for_front=preset.gpi_eval_episodes,
             checkpoints=False,
         )
-    return agent, rows, time.perf_counter() - start, env.steps
+    wall = time.perf_counter() - start
+    for logger in loggers:
+        logger.close()
+    return agent, rows, wall, env.steps
 
 
-def train_modqn(name: str, setup: EnvSetup, preset: Preset, steps: int, seed: int, out: Path):
-    """Train MODQN-DV or MODQN with `modqn.train`; (policy at the last params, curve, wall s)."""
+def train_modqn(
+    name: str,
+    setup: EnvSetup,
+    preset: Preset,
+    steps: int,
+    seed: int,
+    out: Path,
+    curves: Sequence[str] = (),
+):
+    """Train MODQN-DV or MODQN with `modqn.train`; (policy at the last params, curve, wall s),
+    its curves logged live to the `curves` backends."""
     import csv
 
     import modqn
@@ -383,7 +430,9 @@ def train_modqn(name: str, setup: EnvSetup, preset: Preset, steps: int, seed: in
     config = modqn_config(setup, preset, steps, decision_values=name == "MODQN-DV")
     folder = out / "runs" / f"{setup.id}-{name}-seed{seed}"
     start = time.perf_counter()
-    run = modqn.train(config, env=setup.id, out=folder, seeds=1, seed=seed, force=True)
+    run = modqn.train(
+        config, env=setup.id, out=folder, seeds=1, seed=seed, force=True, log=tuple(curves)
+    )
     wall = time.perf_counter() - start
     # The last params, as the baselines are evaluated: "best" would select on training returns.
     policy = modqn.load(run.path, which="last")
@@ -399,10 +448,15 @@ def run_comparison(
     out: Path,
     steps: int | None = None,
     log: Callable[[str], None] = print,
+    curves: Sequence[str] = (),
 ) -> dict:
     """Train and evaluate every algorithm of `preset` on each environment and seed; the JSON
-    results (also written to out/results.json)."""
+    results (also written to out/results.json). `curves`: the backends of every run's live
+    training curves (`modqn train --log`), each W&B run's config naming its `algorithm`."""
     require_extra()
+    from modqn.host.loggers import check_backends
+
+    check_backends(tuple(curves))
     # Imported before any timer: morl-baselines imports wandb and pymoo lazily in its train.
     import morl_baselines.common.evaluation  # noqa: F401
     from morl_baselines.common.weights import equally_spaced_weights
@@ -435,10 +489,14 @@ def run_comparison(
             for name in preset.algorithms:
                 log(f"{setup.id}: {name}, seed {seed}, {budget} steps")
                 if name.startswith("MODQN"):
-                    policy, curve, wall, done = train_modqn(name, setup, preset, budget, seed, out)
+                    policy, curve, wall, done = train_modqn(
+                        name, setup, preset, budget, seed, out, curves
+                    )
                     eval_env = make_env(setup)
                 else:
-                    policy, curve, wall, done = train_baseline(name, setup, preset, budget, seed)
+                    policy, curve, wall, done = train_baseline(
+                        name, setup, preset, budget, seed, out, curves
+                    )
                     eval_env = make_env(setup, for_baselines=True)
                 start = time.perf_counter()
                 returns, discounted = evaluate_policy(
@@ -639,6 +697,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--report", type=Path, help="only write the table and figure of this results.json"
     )
+    parser.add_argument(
+        "--log",
+        nargs="+",
+        default=(),
+        help="live training curves of every run, as modqn train --log: tensorboard, wandb",
+    )
     args = parser.parse_args(argv)
     if args.report:
         results = json.loads(args.report.read_text())
@@ -663,7 +727,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.algorithms:
         preset = dataclasses.replace(preset, algorithms=tuple(args.algorithms))
     start = time.perf_counter()
-    results = run_comparison(preset, args.out, steps=args.steps)
+    from modqn.config import ConfigError
+
+    try:
+        results = run_comparison(preset, args.out, steps=args.steps, curves=args.log)
+    except ConfigError as error:
+        print(f"compare: error: {error}", file=sys.stderr)
+        return 2
     figure = args.figure or args.out / "compare.png"
     plot(results, figure)
     print(markdown_table(results))

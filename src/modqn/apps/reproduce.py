@@ -31,6 +31,7 @@ from modqn.evaluation.reporting import (
 )
 from modqn.evaluation.results import VARIANTS, models_beating_random
 from modqn.host.job import Job
+from modqn.host.loggers import check_backends
 from modqn.host.parallel import Parallel, choose_core_groups, train_in_processes
 
 GIF_STEPS = 150
@@ -41,7 +42,12 @@ def variant_config(config: Config, variant: str) -> Config:
 
 
 def train_variants(
-    config: Config, seeds: int, out: Path, progress: bool, parallel: Parallel = "auto"
+    config: Config,
+    seeds: int,
+    out: Path,
+    progress: bool,
+    parallel: Parallel = "auto",
+    log: tuple[str, ...] = (),
 ) -> tuple[dict[str, Path], list[list[int]] | None]:
     """Train (or resume, or find finished) out/dv and out/nodv: in two processes pinned to
     disjoint cores where `choose_core_groups` says so (on a CPU that JAX sees as one device,
@@ -55,6 +61,7 @@ def train_variants(
             out=out / variant,
             seeds=seeds,
             resume=(out / variant / "run.json").exists(),
+            log=log,
         )
         for variant in VARIANTS
     ]
@@ -202,12 +209,14 @@ def reproduce(
     parallel: Parallel = "auto",
     decision_value_losses: str = "variant",
     steps: int | None = None,
+    log: tuple[str, ...] = (),
 ) -> Path:
     """Train MODQN-DV and MODQN over `seeds` seeds, evaluate under the paper's ten priority
     sets, and write tables, comparison, headline counts, MORL metrics and figures into out.
     `decision_value_losses` is the config field of that name (MODQN learns no decision values
     unless it is 'always'). `steps`: environment steps per run in place of the preset's (a
-    first, shorter try of a long preset; a later call with more resumes)."""
+    first, shorter try of a long preset; a later call with more resumes). `log`: the backends
+    of both variants' live curves (`modqn.host.loggers`)."""
     from modqn.evaluation.morl_metrics import morl_summary
     from modqn.evaluation.plots import (
         plot_decision_values,
@@ -226,10 +235,11 @@ def reproduce(
     check_count(seeds, "seeds")
     if episodes is not None:
         check_count(episodes, "episodes")
+    check_backends(log)
     check_reproduction_folder(Path(out))
     out = make_folder(Path(out), "out")
     started = time.perf_counter()
-    paths, cores = train_variants(config, seeds, out, progress, parallel)
+    paths, cores = train_variants(config, seeds, out, progress, parallel, log)
     trained = time.perf_counter()
     runs = {v: load_run(p, which="best") for v, p in paths.items()}
     sets = np.array(PAPER_PRIORITY_SETS, dtype=np.float64)

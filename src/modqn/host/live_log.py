@@ -15,6 +15,9 @@ from modqn.host import checkpoint as ckpt
 from modqn.host.loggers import BACKENDS, LogTarget
 from modqn.host.run_folder import RunFolder
 
+ALGORITHMS = {"dv": "MODQN-DV", "nodv": "MODQN"}
+"""Each variant's name in a W&B run's config (`algorithm`), beside the comparison's baselines."""
+
 LOGGED_STEPS = "logged_steps.json"
 """In FOLDER/logs: backend name -> the environment step up to which it holds the run's values."""
 
@@ -55,6 +58,7 @@ class LiveLog:
         self.path = out / "logs" / LOGGED_STEPS
         logged = json.loads(self.path.read_text()) if self.path.exists() else {}
         self.loggers, starts = {}, {}
+        variant = "dv" if folder.job.config.train.decision_values else "nodv"
         for name in names:
             held = int(logged.get(name, 0))
             start = min(held, folder.step) if folder.resuming else 0
@@ -62,7 +66,8 @@ class LiveLog:
                 out,
                 folder.job.name,
                 tuple(folder.seed_ids),
-                folder.job.config.to_dict() | {"variant": folder.info.get("variant")},
+                folder.job.config.to_dict()
+                | {"variant": variant, "algorithm": ALGORITHMS[variant]},
                 resume_step=start if folder.resuming else None,
                 logged_step=held if folder.resuming else 0,
             )
