@@ -65,10 +65,10 @@ def wandb_records(path: Path):
 
 def wandb_history(run: Path, seed: int) -> dict[str, list[tuple[int, float]]]:
     """Each key's (env_step, value) pairs over every offline call of the seed's W&B run."""
-    run_id = json.loads((run / "logs" / "wandb_ids.json").read_text())[str(seed)]
+    run_id = json.loads((run / "logs" / "wandb_ids.json").read_text())["ids"][str(seed)]
     files = sorted((run / "logs" / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb"))
     assert files
-    history: dict[str, list[tuple[int, float]]] = {}
+    history: dict[str, list[tuple[int, float]]] = {"_step": []}
     for path in files:
         for record in wandb_records(path):
             if record.WhichOneof("record_type") != "history":
@@ -78,6 +78,7 @@ def wandb_history(run: Path, seed: int) -> dict[str, list[tuple[int, float]]]:
                 for item in record.history.item
             }
             step = int(json.loads(row["env_step"]))
+            history["_step"].append((step, int(json.loads(row["_step"]))))
             for key, value in row.items():
                 if not key.startswith("_") and key != "env_step":
                     history.setdefault(key, []).append((step, float(json.loads(value))))
@@ -128,6 +129,11 @@ def test_the_jitted_loop_logs_metrics_csv_and_a_resume_continues_without_a_step_
         board, history = tensorboard_scalars(run, seed), wandb_history(run, seed)
         assert_episodes_match(board, rows, lambda x: float(np.float32(x)))
         assert_episodes_match(history, rows)
+        # W&B's own step goes on across the two offline calls, as a sync takes them.
+        rows_logged = [n for _, n in history["_step"]]
+        assert rows_logged == list(range(len(rows_logged)))
+        kept = json.loads((run / "logs" / "wandb_ids.json").read_text())["rows"]
+        assert kept[str(seed)] == len(rows_logged)
         for logged in (board, history):
             # Per chunk: the smoke preset's epsilon (in float32, as acting computes it), 1 to
             # 0.1 over its first 200 steps.

@@ -75,24 +75,29 @@ class WandbLogger:
     """A Weights & Biases run per seed, named NAME/seed_<s> and grouped by the run folder's
     name NAME, with `env_step` as every chart's x-axis; its files in FOLDER/logs/wandb. The
     project is $WANDB_PROJECT (default modqn), the group $WANDB_RUN_GROUP where set;
-    WANDB_MODE=offline logs with no network (`wandb sync` uploads later). A resumed run
-    continues the same W&B runs (their ids are kept in FOLDER/logs/wandb_ids.json). W&B cannot
-    take values back: steps up to `logged_step` are not logged again."""
+    WANDB_MODE=offline logs with no network (`wandb sync` uploads later).
+
+    A resumed run continues the same W&B runs: FOLDER/logs/wandb_ids.json keeps each seed's
+    run id and how many rows it has logged, W&B's own step, which goes on from there (an
+    offline call cannot ask the server where a run stands). W&B cannot take values back:
+    steps up to `logged_step` are not logged again."""
 
     def __init__(self, target: LogTarget):
         import wandb
 
         directory = target.folder / "logs"  # W&B writes into its folder wandb there
         directory.mkdir(parents=True, exist_ok=True)
-        ids_path = directory / "wandb_ids.json"
-        ids = json.loads(ids_path.read_text()) if ids_path.exists() else {}
+        self.path = directory / "wandb_ids.json"
+        kept = json.loads(self.path.read_text()) if self.path.exists() else {}
+        self.ids = kept.get("ids", {})
+        self.rows = {int(s): n for s, n in kept.get("rows", {}).items()}
         self.skip_through = target.logged_step
         self.runs = {}
         for s in target.seeds:
             run = wandb.init(
                 project=os.environ.get("WANDB_PROJECT") or "modqn",
                 dir=str(directory),
-                id=ids.setdefault(str(s), secrets.token_hex(4)),
+                id=self.ids.setdefault(str(s), secrets.token_hex(4)),
                 name=f"{target.name}/seed_{s}",
                 group=os.environ.get("WANDB_RUN_GROUP") or target.name,
                 config=target.config | {"seed": s},
@@ -103,14 +108,18 @@ class WandbLogger:
             run.define_metric("env_step")
             run.define_metric("*", step_metric="env_step")
             self.runs[s] = run
-        ids_path.write_text(json.dumps(ids))
+            self.rows.setdefault(s, 0)
+        self.flush()
 
     def log(self, seed: int, step: int, values: Mapping[str, float]) -> None:
         if step > self.skip_through:
-            self.runs[seed].log({"env_step": step, **values})
+            self.runs[seed].log({"env_step": step, **values}, step=self.rows[seed])
+            self.rows[seed] += 1
 
     def flush(self) -> None:
-        """W&B's service writes each value as it receives it."""
+        """W&B's service writes each row as it receives it; the rows' count is kept."""
+        rows = {str(s): n for s, n in self.rows.items()}
+        self.path.write_text(json.dumps({"ids": self.ids, "rows": rows}))
 
     def close(self) -> None:
         for run in self.runs.values():
