@@ -22,7 +22,7 @@ from modqn.config import (
     ConfigError,
     EvalConfig,
 )
-from modqn.envs import BoundEnv, EnvSpec, is_jax_env
+from modqn.envs import EnvSpec, is_jax_env
 from modqn.envs import make as make_env
 from modqn.host import checkpoint as ckpt
 from modqn.host.job import Job
@@ -138,6 +138,8 @@ def member_losses(config: Config) -> Callable:
     """Jitted `losses(states)` -> [M, 3, O] of a batch of members of `config`, a shared
     config (`Trainer.losses`): the live curves' losses, a program of their own, so that the
     training's is the same with or without them."""
+    from modqn.envs import BoundEnv
+
     env = None if is_jax_env(config.env.id) else BoundEnv(None, None, env_spec(config))
     return jax.jit(jax.vmap(make_train(config, env).losses))
 
