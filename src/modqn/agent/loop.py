@@ -25,7 +25,13 @@ import jax.numpy as jnp
 from flax import struct
 
 from modqn.agent import replay as replay_lib
-from modqn.agent.learner import LearnerState, init_learner, make_update, update_target
+from modqn.agent.learner import (
+    LearnerState,
+    init_learner,
+    make_losses,
+    make_update,
+    update_target,
+)
 from modqn.agent.networks import make_network
 from modqn.agent.scalarization import select_action
 from modqn.config import Config, learns_decision_values
@@ -59,6 +65,10 @@ class StepMetrics(NamedTuple):
     mean_decision_value: jax.Array  # [N, O]
 
 
+LOSSES_KEY = 0x1055
+"""Folded into a state's key for the minibatch of `Trainer.losses`."""
+
+
 def linear_epsilon(config: Config, t: jax.Array) -> jax.Array:
     """Linear exploration schedule from epsilon_start to epsilon_end over epsilon_decay_steps
     (the table of section "MODQN-DV implementation": 1 to 0.1 by step 100,000)."""
@@ -82,6 +92,9 @@ class Trainer(NamedTuple):
     act: Callable[..., tuple[jax.Array, jax.Array]]
     record: Callable[..., tuple[TrainState, StepMetrics, jax.Array]]
     learn_and_update_target: Callable[[TrainState, jax.Array, jax.Array], TrainState]
+    # losses(state) -> [3, O]: `modqn.agent.learner.LOSS_NAMES` on a minibatch of the state's
+    # replay memory (its own key; the state is left as it is), for the live curves.
+    losses: Callable[[TrainState], jax.Array]
 
 
 def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
@@ -98,6 +111,7 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
     config.check_for(spec)
     network = make_network(config.network, spec)
     update = make_update(config, network)
+    minibatch_losses = make_losses(config, network)
     n = tc.num_envs
     updates_per_iteration = max(1, n // tc.train_period)
     iterations_per_chunk = tc.chunk_steps // n  # TrainConfig checks both divide exactly
@@ -242,6 +256,14 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         steps = t0 + n * jnp.arange(iterations_per_chunk, dtype=jnp.int32)
         return jax.lax.scan(iteration, state, steps)
 
+    def losses(state: TrainState) -> jax.Array:
+        """The losses the next update would minimise, on a minibatch drawn from a key of its
+        own: taking no key from the state, they change nothing of the training."""
+        key = jax.random.fold_in(state.key, LOSSES_KEY)
+        batch = replay_lib.sample(state.replay, key, tc.batch_size)
+        learn_dv = learns_decision_values(state.use_decision_values, tc.decision_value_losses)
+        return minibatch_losses(state.learner, batch, learn_dv)
+
     def train(key: jax.Array) -> tuple[TrainState, StepMetrics]:
         starts = tc.chunk_steps * jnp.arange(num_chunks, dtype=jnp.int32)
         return jax.lax.scan(run_chunk, init(key), starts)
@@ -255,6 +277,7 @@ def make_train(config: Config, env: BoundEnv | None = None) -> Trainer:
         act,
         record,
         learn_and_update_target,
+        losses,
     )
 
 
