@@ -149,6 +149,14 @@ os.environ["MODQN_CACHE_DIR"] = _cache_dir()
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
+from modqn import compile_cache  # noqa: E402  (a cache folder is set: it keeps the suite's)
+
+# The instruction set `import modqn` compiles for where it sets the cache (AVX-512 processors),
+# so that the suite's processes and the ones it starts compile the same programs.
+os.environ["XLA_FLAGS"] = compile_cache.isa_flags(
+    os.environ["XLA_FLAGS"], compile_cache.cpu_flags()
+)
+
 
 def pytest_configure(config):
     config.addinivalue_line(

@@ -22,11 +22,35 @@ MAX_BYTES = 2 * 1024**3
 take a file lock around each read and write, so that processes sharing the folder never read
 an entry another is writing."""
 
+AVX512_MAX_ISA = "--xla_cpu_max_isa=AVX2"
+"""The XLA flag modqn's processes compile with on a processor with AVX-512. There XLA adds two
+LLVM tuning preferences to the features it compiles for (`+prefer-no-gather`,
+`+prefer-no-scatter`), which no processor reports as its own: every program loaded from the
+cache then logs an error line per preference ("Target machine feature ... is not supported on
+the host machine"). Compiled for AVX2, the programs carry only features the processor has."""
+
 _JAX_OWN = (
     "JAX_COMPILATION_CACHE_DIR",
     "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
     "JAX_COMPILATION_CACHE_MAX_SIZE",
 )
+
+
+def cpu_flags() -> set[str]:
+    """This processor's instruction-set flags (Linux's /proc/cpuinfo), or none where unknown."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return {flag for line in f if line.startswith("flags") for flag in line.split()[2:]}
+    except OSError:
+        return set()
+
+
+def isa_flags(xla_flags: str, cpu: set[str]) -> str:
+    """`xla_flags` with `AVX512_MAX_ISA` added where the processor has AVX-512 and the flags
+    choose no instruction set of their own (the user's choice stands)."""
+    if "avx512f" not in cpu or "--xla_cpu_max_isa" in xla_flags:
+        return xla_flags
+    return f"{xla_flags} {AVX512_MAX_ISA}".strip()
 
 
 def machine_key() -> str:
@@ -67,7 +91,9 @@ def settings(environ: Mapping[str, str], jax_dir: str | None, lock: bool) -> dic
 
 
 def enable(environ: Mapping[str, str] = os.environ) -> str | None:
-    """Turn the cache on as `settings` says; returns the folder modqn set, or None."""
+    """Turn the cache on as `settings` says, and on a processor with AVX-512 compile for AVX2
+    (`AVX512_MAX_ISA`, added to XLA_FLAGS before JAX's backend starts); returns the folder
+    modqn set, or None."""
     import jax
 
     try:
@@ -86,4 +112,16 @@ def enable(environ: Mapping[str, str] = os.environ) -> str | None:
         return None  # an unwritable home: run without the cache rather than fail
     for name, value in updates.items():
         jax.config.update(name, value)
+    if not _backend_started():  # XLA reads XLA_FLAGS once, as the backend starts
+        flags = os.environ.get("XLA_FLAGS", "")
+        chosen = isa_flags(flags, cpu_flags())
+        if chosen != flags:
+            os.environ["XLA_FLAGS"] = chosen
     return str(path)
+
+
+def _backend_started() -> bool:
+    from jax._src import xla_bridge
+
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return started is None or started()

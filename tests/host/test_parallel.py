@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from modqn.compile_cache import cpu_flags, isa_flags
 from modqn.config import Config, ConfigError
 from modqn.host import parallel
 from modqn.host.parallel import (
@@ -130,6 +131,7 @@ def test_a_worker_on_one_core_gets_the_one_core_flags_and_the_same_numbers(monke
     # the scheduler is one of XLA's own passes, and the code generation is the same on both.
     core = frozenset({min(os.sched_getaffinity(0))})
     fast = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+    fast = isa_flags(fast, cpu_flags())  # as `import modqn` sets them (AVX-512 processors)
     scheduler_on = "--xla_cpu_enable_concurrency_optimized_scheduler=true"
     outputs = {}
     for name, flags in (("one-core flags", fast), ("scheduler on", f"{fast} {scheduler_on}")):
