@@ -285,3 +285,26 @@ def test_an_infinite_gradient_clip_is_taken_as_no_clip():
     train = TrainConfig(max_grad_norm=float("inf"))
     data = Config(train=train).to_dict()
     assert Config.from_dict(json.loads(json.dumps(data))).train.max_grad_norm == float("inf")
+
+
+def test_config_json_holds_only_the_options_of_its_env():
+    cleaner = Config(env=EnvConfig(max_chargers=3))
+    assert cleaner.to_dict()["env"] == {
+        "id": "cleaner-v0",
+        "max_steps": None,
+        "min_chargers": 1,
+        "max_chargers": 3,
+    }
+    gym = Config(env=EnvConfig(id="minecart-rgb-v0", max_steps=50))
+    assert gym.to_dict()["env"] == {"id": "minecart-rgb-v0", "max_steps": 50}
+    assert Config.from_dict(gym.to_dict()) == gym
+    # The config.json of an older run on another env holds Cleaner's defaults: still read.
+    older = {**gym.to_dict(), "env": {**gym.to_dict()["env"], "min_chargers": 1, "max_chargers": 2}}
+    assert Config.from_dict(older) == gym
+    # A factory of one's own gets the whole EnvConfig, Cleaner's options included.
+    factory = EnvConfig(id="my_pkg.envs:make", min_chargers=2, max_chargers=3)
+    assert factory.to_dict()["min_chargers"] == 2 and factory.to_dict()["max_chargers"] == 3
+    with pytest.raises(
+        ConfigError, match=r"env.max_chargers: a Cleaner option, which grid-v0 does not take"
+    ):
+        EnvConfig(id="grid-v0", max_chargers=3)

@@ -88,6 +88,32 @@ class EnvConfig:
     def __post_init__(self) -> None:
         check_fields(self, "env")
         check_count_range(self, "chargers", "env.")
+        if not self.takes_cleaner_options:
+            for name in CLEANER_OPTIONS:
+                require(
+                    getattr(self, name) == getattr(EnvParams, name),
+                    f"env.{name}",
+                    f"a Cleaner option, which {self.id} does not take (got {getattr(self, name)})",
+                )
+
+    @property
+    def takes_cleaner_options(self) -> bool:
+        """cleaner-v0 reads Cleaner's options, and so may a factory of one's own
+        (`module:factory`, which gets the whole EnvConfig); other environments have none."""
+        return self.id == "cleaner-v0" or ":" in self.id
+
+    def to_dict(self) -> dict:
+        """The fields that apply to this environment: Cleaner's options only where it takes them."""
+        data = dataclasses.asdict(self)
+        if not self.takes_cleaner_options:
+            for name in CLEANER_OPTIONS:
+                del data[name]
+        return data
+
+
+CLEANER_OPTIONS = ("min_chargers", "max_chargers")
+"""EnvConfig's fields that only Cleaner reads; a run on another environment leaves them out of
+its config.json (and an older one's, which holds them at their defaults, still reads)."""
 
 
 @dataclass(frozen=True)
@@ -344,7 +370,7 @@ class Config:
     def to_dict(self) -> dict:
         """The JSON of a run's config.json; train.init_modules as OBJECTIVE=RUN_DIR items, the
         command line's syntax."""
-        data = {"version": CONFIG_VERSION, **dataclasses.asdict(self)}
+        data = {"version": CONFIG_VERSION, **dataclasses.asdict(self), "env": self.env.to_dict()}
         data["train"]["init_modules"] = [f"{k}={v}" for k, v in self.train.init_modules.items()]
         return data
 

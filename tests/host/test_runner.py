@@ -1,6 +1,7 @@
 """Run folders: resuming equals not interrupting, checkpoint damage, refusals, model selection."""
 
 import dataclasses
+import hashlib
 import json
 import re
 import shutil
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from modqn.agent.loop import make_train
-from modqn.config import Config, ConfigError, EvalConfig, NetworkConfig
+from modqn.config import Config, ConfigError, EnvConfig, EvalConfig, NetworkConfig
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.host.checkpoint import RUN_FORMAT, RunError, RunWarning, load_run
 from modqn.host.metrics import read_metrics, select_best
@@ -579,3 +580,24 @@ def test_a_second_ctrl_c_is_ignored_while_the_first_is_handled():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
         os.kill(os.getpid(), signal.SIGINT)  # would raise KeyboardInterrupt here otherwise
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_an_older_run_on_another_env_resumes_with_cleaners_options_in_its_config(tmp_path):
+    """An older modqn wrote Cleaner's options into every run's config.json; its checksum in
+    run.json is of what the file holds, and the run resumes. An edit is still seen."""
+    from modqn.host.run_folder import prepare_run_dir
+
+    config = CONFIG.replace(env=EnvConfig(id="deep-sea-treasure-v0"))
+    older = config.to_dict()
+    older["env"] |= {"min_chargers": 1, "max_chargers": 2}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(older, indent=2))
+    sha = hashlib.sha256(json.dumps(older, sort_keys=True).encode()).hexdigest()
+    info = {"format": RUN_FORMAT, "seeds": [0], "seed": 0, "steps_done": 0}
+    (run / "run.json").write_text(json.dumps(info | {"config_sha256": sha, "config": older}))
+    assert prepare_run_dir(run, config, 1, 0, resume=True, force=False) is True
+    older["train"]["best_window"] += 1
+    (run / "config.json").write_text(json.dumps(older, indent=2))
+    with pytest.raises(ConfigError, match=r"was edited since the run wrote it: train.best_window"):
+        prepare_run_dir(run, config, 1, 0, resume=True, force=False)

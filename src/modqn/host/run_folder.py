@@ -66,7 +66,7 @@ def prepare_run_dir(
             same_length = old.replace(
                 train=dataclasses.replace(old.train, total_steps=config.train.total_steps)
             )
-            edited = _edits(info, old)
+            edited = _edits(info, out, old)
             if edited and not accept_config_changes:
                 raise ConfigError(
                     f"resuming {out}: {out / 'config.json'} was edited since the run wrote it: "
@@ -127,10 +127,13 @@ def prepare_run_dir(
     return False
 
 
-def config_checksum(config: Config) -> str:
+def config_checksum(config: Config | dict) -> str:
     """SHA-256 of a config's JSON (keys sorted): run.json records it beside a copy of the
-    config, so that an edit of config.json is seen on resume."""
-    text = json.dumps(config.to_dict(), sort_keys=True)
+    config, so that an edit of config.json is seen on resume. A dict is config.json as read:
+    the file an older modqn wrote may hold fields `Config.to_dict` leaves out now (Cleaner's
+    options in a run on another environment), and its checksum is that of what it holds."""
+    data = config if isinstance(config, dict) else config.to_dict()
+    text = json.dumps(data, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -142,14 +145,19 @@ def _recorded_config(info: dict, fallback: Config) -> Config:
         return fallback
 
 
-def _edits(info: dict, current: Config) -> list[tuple[str, object, object]]:
-    """The fields of config.json (`current`) changed since the run wrote it: none when its
-    checksum is run.json's, or run.json records none."""
+def _edits(info: dict, out: Path, current: Config) -> list[tuple[str, object, object]]:
+    """The fields of `out`'s config.json (`current`) changed since the run wrote it: none when
+    its checksum is run.json's, or run.json records none."""
     recorded = info.get("config_sha256")
-    if recorded is None or recorded == config_checksum(current):
+    if recorded is None or recorded == config_checksum(_written(out)):
         return []
     changed = _differences(_recorded_config(info, current), current)
     return changed or [("config.json", f"checksum {recorded[:12]}", "another")]
+
+
+def _written(out: Path) -> dict:
+    """`out`'s config.json as JSON (`ckpt.read_config` read it as a Config already)."""
+    return json.loads((out / "config.json").read_text(encoding="utf-8"))
 
 
 def _said(differences: list[tuple[str, object, object]]) -> str:
