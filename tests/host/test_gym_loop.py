@@ -1,12 +1,15 @@
 """The host loop: MO-Gymnasium environments train, resume and evaluate as JAX ones do."""
 
 import csv
+import importlib.util
+import json
 
 import numpy as np
 import pytest
 
 from modqn.cli import main
 from modqn.config import Config, EnvConfig
+from modqn.envs.gym_make import FLATTEN
 from modqn.evaluation.results import evaluate_runs
 from modqn.host.checkpoint import load_run
 from modqn.host.gym_loop import HostEnvs, gym_spec
@@ -14,13 +17,16 @@ from modqn.host.gym_loop import HostEnvs, gym_spec
 TRAIN = ["train", "--preset", "smoke", "--no-progress", "--train.chunk-steps", "100"]
 
 
-@pytest.mark.parametrize("env_id", ["deep-sea-treasure-v0", "minecart-v0"])
+# breakable-bottles-v0's observation is a Dict: it trains flattened, and run.json says so.
+@pytest.mark.parametrize("env_id", ["deep-sea-treasure-v0", "breakable-bottles-v0"])
 def test_trains_resumes_and_evaluates(env_id, tmp_path):
     out = tmp_path / "run"
     assert main([*TRAIN, "--env", env_id, "--train.total-steps", "200", "--out", str(out)]) == 0
     assert main(["train", "--resume", str(out), "--train.total-steps", "300", "--no-progress"]) == 0
     run = load_run(out)
     assert run.spec.id == env_id and run.status == "complete"
+    wrapper = json.loads((out / "run.json").read_text())["env"].get("observation_wrapper")
+    assert wrapper == (FLATTEN if env_id == "breakable-bottles-v0" else None)
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     steps = [int(r["env_step"]) for r in rows]
@@ -53,6 +59,11 @@ def test_a_continuous_or_single_objective_env_is_refused_before_any_work(tmp_pat
     for env_id, message in (
         ("mo-mountaincarcontinuous-v0", "needs a discrete action space"),
         ("CartPole-v1", "needs a vector reward"),
+        *(
+            [("mo-highway-v0", 'install it with `pip install "mo-gymnasium[highway]"`')]
+            if importlib.util.find_spec("highway_env") is None
+            else []
+        ),
     ):
         out = tmp_path / env_id
         assert main([*TRAIN, "--env", env_id, "--out", str(out)]) == 2

@@ -53,6 +53,9 @@ class EnvSpec:
     """Highest reward of one step, per objective (inf where unbounded)."""
     max_episode_steps: int
     """Steps after which an episode is truncated."""
+    observation_wrapper: str | None = None
+    """The Gymnasium wrapper that made the observations a vector, where the environment's own
+    are not a Box (`gymnasium.wrappers.FlattenObservation`, `modqn.envs.gym_make`), or None."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "observation_shape", tuple(int(n) for n in self.observation_shape))
@@ -101,17 +104,20 @@ class EnvSpec:
         return (self.observation_shape, self.observation_dtype, self.num_actions)
 
     def to_dict(self) -> dict:
+        """The spec as JSON (run.json's "env"); `observation_wrapper` only where there is one."""
         return {
-            k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()
+            k: (list(v) if isinstance(v, tuple) else v)
+            for k, v in dataclasses.asdict(self).items()
+            if not (k == "observation_wrapper" and v is None)
         }
 
     @staticmethod
     def from_dict(data: dict) -> EnvSpec:
         fields = {f.name for f in dataclasses.fields(EnvSpec)}
-        missing = sorted(fields - set(data))
+        missing = sorted(fields - set(data) - {"observation_wrapper"})  # older runs: none
         if missing:
             raise EnvSpecError(f"environment spec: missing fields {missing}")
-        return EnvSpec(**{k: data[k] for k in fields})
+        return EnvSpec(**{k: data[k] for k in fields if k in data})
 
     def objective_index(self, name: str, field_name: str) -> int:
         """The index of objective `name`, or an error naming the field and this env's objectives."""
@@ -189,7 +195,8 @@ def spec_from_gym(env: Any, env_id: str, max_episode_steps: int | None = None) -
         )
     if not isinstance(single_obs, spaces.Box):
         raise EnvSpecError(
-            f"environment {env_id!r}: modqn needs a Box observation space, it has {single_obs}"
+            f"environment {env_id!r}: modqn needs a Box observation space (Dict, Tuple, "
+            f"Discrete, MultiDiscrete and MultiBinary ones are flattened), it has {single_obs}"
         )
     image = len(single_obs.shape) == 3 and single_obs.dtype == np.uint8
     count = int(reward_space.shape[0])

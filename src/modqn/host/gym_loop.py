@@ -13,7 +13,7 @@ run starts fresh episodes, seeded from the run's seed and the step it resumes at
 
 from __future__ import annotations
 
-from typing import Any
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -21,27 +21,18 @@ import numpy as np
 
 from modqn.agent.loop import StepMetrics, make_train
 from modqn.config import Config
-from modqn.envs import BoundEnv, EnvSpec, EnvSpecError, spec_from_gym
+from modqn.envs import BoundEnv, EnvSpec, spec_from_gym
+from modqn.envs.gym_make import make_gym_env, observation_wrapper
 from modqn.tree import committed
 
 
-def make_gym_env(env_id: str, max_steps: int | None = None) -> Any:
-    """One Gymnasium / MO-Gymnasium environment by id (MO-Gymnasium's ids are registered on
-    import), with `max_steps` as its time limit when given; an unknown id is named."""
-    import gymnasium
-    import mo_gymnasium  # noqa: F401  (registers its ids)
-
-    kwargs = {} if max_steps is None else {"max_episode_steps": max_steps}
-    try:
-        return gymnasium.make(env_id, **kwargs)
-    except gymnasium.error.Error as error:
-        raise EnvSpecError(f"env.id: cannot make {env_id!r} ({error})") from error
-
-
 def gym_spec(env_id: str, max_steps: int | None = None) -> EnvSpec:
+    """The spec of a Gymnasium environment as `make_gym_env` makes it (its observation wrapper
+    named)."""
     env = make_gym_env(env_id, max_steps)
     try:
-        return spec_from_gym(env, env_id)
+        spec = spec_from_gym(env, env_id)
+        return dataclasses.replace(spec, observation_wrapper=observation_wrapper(env))
     finally:
         env.close()
 
