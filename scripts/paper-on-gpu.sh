@@ -13,7 +13,8 @@
 #
 # --budget: environment steps per run (a multiple of the preset's chunk, 10,000 for the paper
 # preset), so that a first try fits a few minutes; the same OUT later resumes to a larger
-# budget or the whole protocol. Packages the host lacks (Gymnasium, MO-Gymnasium, tyro...)
+# budget or the whole protocol. The settings are checked as `modqn reproduce` checks them
+# before anything runs. Packages the host lacks (Gymnasium, MO-Gymnasium, tyro...)
 # are installed from --wheels (made by scripts/accelerator-wheels.sh on a machine with
 # network) into a temporary folder; nothing is fetched.
 set -euo pipefail
@@ -33,6 +34,10 @@ while [[ $# -gt 0 ]]; do
     *) echo "paper-on-gpu.sh: unknown argument $1" >&2; usage ;;
   esac
 done
+whole() { [[ $2 =~ ^[1-9][0-9]*$ ]] || { echo "paper-on-gpu.sh: $1 needs a positive whole number, got $2" >&2; exit 2; }; }
+[[ -z $budget ]] || whole --budget "$budget"
+whole --seeds "$seeds"
+[[ -z $episodes ]] || whole --episodes "$episodes"
 repo=$(cd "$(dirname "$0")/.." && pwd)
 python=${PYTHON:-python3}
 modules=(jax flax optax orbax.checkpoint chex numpy matplotlib imageio PIL rich filelock
@@ -66,6 +71,29 @@ if [[ -n $absent ]]; then
   exit 3
 fi
 export PYTHONPATH=$repo/src${PYTHONPATH:+:$PYTHONPATH}
+args=(--preset "$preset" --seeds "$seeds" --out "$out/reproduce" --no-progress)
+[[ -n $budget ]] && args+=(--steps "$budget")
+[[ -n $episodes ]] && args+=(--episodes "$episodes")
+# The reproduction's own checks of these settings (a budget that is not a multiple of the
+# preset's chunk, a folder holding something else), before anything runs.
+"$python" - "${args[@]}" <<'PY' || exit 2
+import sys
+
+import tyro
+
+from modqn.apps.reproduce import reproduction_config
+from modqn.cli import ReproduceArgs
+from modqn.config import ConfigError
+
+a = tyro.cli(ReproduceArgs, args=sys.argv[1:], prog="paper-on-gpu.sh")
+try:
+    reproduction_config(a.preset, a.seeds, a.out, a.episodes, a.decision_value_losses, a.steps)
+except ConfigError as error:
+    flags = {"train.total_steps": "--budget", "seeds": "--seeds", "episodes": "--episodes"}
+    flag = flags.get(str(error).split(":")[0], "")
+    print(f"paper-on-gpu.sh: {flag + ': ' if flag else ''}{error}", file=sys.stderr)
+    sys.exit(2)
+PY
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
 cd "$repo"
@@ -88,12 +116,12 @@ if [[ $check == 1 ]]; then
   fi
   check_times="$started $(now)"
 fi
-args=(reproduce --preset "$preset" --seeds "$seeds" --out "$out/reproduce" --no-progress)
+args=(--preset "$preset" --seeds "$seeds" --out "$out/reproduce" --no-progress)
 [[ -n $budget ]] && args+=(--steps "$budget")
 [[ -n $episodes ]] && args+=(--episodes "$episodes")
 started=$(now)
 set +e
-"$python" -m modqn "${args[@]}" 2>&1 | tee "$out/reproduce.log"
+"$python" -m modqn reproduce "${args[@]}" 2>&1 | tee "$out/reproduce.log"
 status=${PIPESTATUS[0]}
 set -e
 "$python" - "$out" "$status" "$started $(now)" "$check_times" <<'PY'

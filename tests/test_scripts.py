@@ -36,6 +36,21 @@ def test_missing_packages_are_named_with_how_to_bring_them(tmp_path):
 def test_an_unknown_argument_is_refused():
     done = _run(["somewhere", "--budjet", "10"])
     assert done.returncode == 2 and "unknown argument --budjet" in done.stderr
+    done = _run(["somewhere", "--seeds", "0"])
+    assert done.returncode == 2
+    assert "paper-on-gpu.sh: --seeds needs a positive whole number, got 0" in done.stderr
+
+
+def test_the_settings_are_checked_before_the_checks_run(tmp_path):
+    # The paper preset's chunk is 10,000 steps: 2,000 is refused as `modqn reproduce` would
+    # refuse it, before the jit-against-no-jit checks (not turned off here) start.
+    done = _run([str(tmp_path / "out"), "--budget", "2000"])
+    assert done.returncode == 2
+    assert done.stderr.strip() == (
+        "paper-on-gpu.sh: --budget: train.total_steps: 2000 must be a multiple of "
+        "train.chunk_steps 10000"
+    )
+    assert not (tmp_path / "out").exists()  # nothing started
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="the script is for Linux hosts")

@@ -193,6 +193,29 @@ def check_reproduction_folder(out: Path) -> None:
         )
 
 
+def reproduction_config(
+    preset: str,
+    seeds: int,
+    out: Path,
+    episodes: int | None,
+    decision_value_losses: str = "variant",
+    steps: int | None = None,
+) -> Config:
+    """The config `reproduce` trains with these arguments, after every check that needs no
+    work (a ConfigError naming the field): a budget that is not a multiple of the preset's
+    chunk, a count below 1, a folder that holds something else."""
+    config = Config.preset_named(preset)
+    train = dataclasses.replace(config.train, decision_value_losses=decision_value_losses)
+    if steps is not None:
+        train = dataclasses.replace(train, total_steps=steps)
+    config = config.replace(train=train)
+    check_count(seeds, "seeds")
+    if episodes is not None:
+        check_count(episodes, "episodes")
+    check_reproduction_folder(Path(out))
+    return config
+
+
 def reproduce(
     preset: str = "quick",
     seeds: int = 6,
@@ -218,15 +241,7 @@ def reproduce(
     from modqn.evaluation.video import run_trace, trace_frames, truncate_trace, write_video
     from modqn.host.checkpoint import load_run, make_folder
 
-    config = Config.preset_named(preset)
-    train = dataclasses.replace(config.train, decision_value_losses=decision_value_losses)
-    if steps is not None:
-        train = dataclasses.replace(train, total_steps=steps)
-    config = config.replace(train=train)
-    check_count(seeds, "seeds")
-    if episodes is not None:
-        check_count(episodes, "episodes")
-    check_reproduction_folder(Path(out))
+    config = reproduction_config(preset, seeds, out, episodes, decision_value_losses, steps)
     out = make_folder(Path(out), "out")
     started = time.perf_counter()
     paths, cores = train_variants(config, seeds, out, progress, parallel)
