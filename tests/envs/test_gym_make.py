@@ -93,6 +93,52 @@ def test_a_dict_observation_is_flattened_and_the_wrapper_named():
     env.close()
 
 
+class _Shaped(gymnasium.Env):
+    """An MO env whose observation space and only observation are given."""
+
+    action_space = spaces.Discrete(2)
+    reward_space = spaces.Box(0.0, 1.0, (1,), np.float32)
+
+    def __init__(self, space, obs):
+        self.observation_space, self.obs = space, obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.obs, {}
+
+    def step(self, action):
+        return self.obs, np.zeros(1, np.float32), True, False, {}
+
+
+@pytest.mark.parametrize(
+    ("space", "obs", "flat"),
+    [
+        (spaces.Discrete(4), 2, [0, 0, 1, 0]),
+        (spaces.Discrete(3, start=1), 1, [1, 0, 0]),
+        (spaces.MultiDiscrete([2, 3]), np.array([1, 2]), [0, 1, 0, 0, 1]),
+        (spaces.MultiBinary(3), np.array([1, 0, 1], np.int8), [1, 0, 1]),
+        (
+            spaces.Tuple((spaces.Discrete(2), spaces.Box(0.0, 1.0, (2,), np.float32))),
+            (1, np.array([0.5, 0.25], np.float32)),
+            [0, 1, 0.5, 0.25],
+        ),
+    ],
+)
+def test_discrete_multidiscrete_and_tuple_observations_are_flattened(space, obs, flat):
+    gymnasium.register(
+        "modqn-test-shaped-v0", entry_point=_Shaped, kwargs={"space": space, "obs": obs}
+    )
+    try:
+        env = make_gym_env("modqn-test-shaped-v0")
+        spec = gym_spec("modqn-test-shaped-v0")
+    finally:
+        del gymnasium.registry["modqn-test-shaped-v0"]
+    assert observation_wrapper(env) == FLATTEN and spec.observation_shape == (len(flat),)
+    np.testing.assert_array_equal(env.reset(seed=0)[0], flat)
+    np.testing.assert_array_equal(env.step(0)[0], flat)
+    env.close()
+
+
 def _no_module(name: str):
     def make(**kwargs):
         raise ModuleNotFoundError(f"No module named {name!r}", name=name)
