@@ -1,6 +1,7 @@
 """Gymnasium environments as modqn makes them: flattened observations, Gymnasium's benign
 warnings for MO envs dropped (and no other), missing optional dependencies named."""
 
+import copy
 import importlib.util
 import warnings
 
@@ -104,10 +105,10 @@ class _Shaped(gymnasium.Env):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        return self.obs, {}
+        return copy.deepcopy(self.obs), {}
 
     def step(self, action):
-        return self.obs, np.zeros(1, np.float32), True, False, {}
+        return copy.deepcopy(self.obs), np.zeros(1, np.float32), True, False, {}
 
 
 @pytest.mark.parametrize(
