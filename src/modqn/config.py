@@ -95,13 +95,16 @@ class EnvConfig:
     def __post_init__(self) -> None:
         check_fields(self, "env")
         check_count_range(self, "chargers", "env.")
-        if not self.takes_cleaner_options:
-            for name in CLEANER_OPTIONS:
-                require(
-                    getattr(self, name) == getattr(EnvParams, name),
-                    f"env.{name}",
-                    f"a Cleaner option, which {self.id} does not take (got {getattr(self, name)})",
-                )
+        for name in CLEANER_OPTIONS:
+            require(
+                self.takes(name) or getattr(self, name) == getattr(EnvParams, name),
+                f"env.{name}",
+                f"a Cleaner option, which {self.id} does not take (got {getattr(self, name)})",
+            )
+
+    def for_evaluation(self) -> EnvConfig:
+        """The environment that evaluation plays: the training-only choices undone."""
+        return dataclasses.replace(self, energy_start_spread=0.0)
 
     @property
     def takes_cleaner_options(self) -> bool:
@@ -109,22 +112,25 @@ class EnvConfig:
         (`module:factory`, which gets the whole EnvConfig); other environments have none."""
         return self.id == "cleaner-v0" or ":" in self.id
 
+    def takes(self, option: str) -> bool:
+        """Whether this environment reads `option`, one of CLEANER_OPTIONS: Cleaner and a
+        factory of one's own read them all; battery-v0 reads its exploring starts."""
+        return self.takes_cleaner_options or (
+            option == "energy_start_spread" and self.id == "battery-v0"
+        )
+
     def to_dict(self) -> dict:
         """The fields that apply to this environment: Cleaner's options only where it takes them."""
         data = dataclasses.asdict(self)
-        if not self.takes_cleaner_options:
-            for name in CLEANER_OPTIONS:
+        for name in CLEANER_OPTIONS:
+            if not self.takes(name):
                 del data[name]
         return data
 
 
-CLEANER_OPTIONS = ("min_chargers", "max_chargers")
+CLEANER_OPTIONS = ("min_chargers", "max_chargers", "energy_start_spread")
 """EnvConfig's fields that only Cleaner reads; a run on another environment leaves them out of
 its config.json (and an older one's, which holds them at their defaults, still reads)."""
-
-    def for_evaluation(self) -> EnvConfig:
-        """The environment that evaluation plays: the training-only choices undone."""
-        return dataclasses.replace(self, energy_start_spread=0.0)
 
 
 @dataclass(frozen=True)
