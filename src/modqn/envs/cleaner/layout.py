@@ -188,11 +188,13 @@ def reset_layout(key: jax.Array, params: EnvParams, needed: jax.Array | bool = T
 
 def _start_energy(key: jax.Array, params: EnvParams) -> jax.Array:
     """energy_start, less energy_start_spread times u ~ U[0, 1) (exploring starts). Its key is
-    folded off the layout's, so the layout does not depend on the spread; a spread of 0 gives
-    energy_start exactly."""
-    u = jax.random.uniform(jax.random.fold_in(key, 1))
+    folded off the layout's, so the layout does not depend on the spread; without a spread
+    (a static field) the program holds no draw at all."""
     start = jnp.asarray(params.energy_start, jnp.float32)
-    return start - jnp.asarray(params.energy_start_spread, jnp.float32) * u
+    if not params.energy_start_spread:
+        return start
+    u = jax.random.uniform(jax.random.fold_in(key, 1))
+    return start - jnp.float32(params.energy_start_spread) * u
 
 
 def reset_state(key: jax.Array, params: EnvParams) -> EnvState:

@@ -48,9 +48,12 @@ class EnvParams:
     """Coulomb friction coefficient when sliding along a wall or obstacle."""
     energy_start: Annotated[float, at.Interval(gt=0, le=1)] = 1.0
     """Energy at the start of an episode, in (0, 1]; charging fills up to 1 whatever it is."""
-    energy_start_spread: Annotated[float, at.Interval(ge=0, lt=1)] = 0.0
+    energy_start_spread: Annotated[float, at.Interval(ge=0, lt=1)] = struct.field(
+        pytree_node=False, default=0.0
+    )
     """Exploring starts: an episode starts with energy uniform in
-    [energy_start - energy_start_spread, energy_start] (0: always energy_start)."""
+    [energy_start - energy_start_spread, energy_start] (0: always energy_start). Static, so that
+    without a spread the program holds no draw and is the one compiled without the option."""
     energy_step: NonNegativeFloat = 0.001
     """Energy spent every step."""
     charge_rate: Probability = 0.1
