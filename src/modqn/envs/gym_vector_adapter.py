@@ -18,6 +18,22 @@ from gymnasium.vector.utils import batch_space
 from modqn.envs.gym_adapter import observation_space, resolve, reward_space, seed_key
 
 
+def checked_vector_arguments(num_envs: Any, autoreset_mode: AutoresetMode | str) -> AutoresetMode:
+    """A vector env's `num_envs` (a positive int, a TypeError or ValueError naming it otherwise)
+    and its `autoreset_mode` as Gymnasium's enum (a ValueError listing the modes otherwise)."""
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
+        raise TypeError(f"num_envs: expected a positive integer, got {num_envs!r}")
+    if num_envs < 1:
+        raise ValueError(f"num_envs: must be at least 1, got {num_envs}")
+    try:
+        return AutoresetMode(autoreset_mode)
+    except ValueError:
+        raise ValueError(
+            f"autoreset_mode: expected one of {[m.value for m in AutoresetMode]}, got "
+            f"{autoreset_mode!r}"
+        ) from None
+
+
 class VectorJitted(NamedTuple):
     reset: Any
     reset_where: Any
@@ -93,17 +109,7 @@ class ProtocolVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         **overrides: Any,
     ):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
-            raise TypeError(f"num_envs: expected a positive integer, got {num_envs!r}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs: must be at least 1, got {num_envs}")
-        try:
-            mode = AutoresetMode(autoreset_mode)
-        except ValueError:
-            raise ValueError(
-                f"autoreset_mode: expected one of {[m.value for m in AutoresetMode]}, got "
-                f"{autoreset_mode!r}"
-            ) from None
+        mode = checked_vector_arguments(num_envs, autoreset_mode)
         env, params, spec = resolve(env_id, env, params, overrides)
         if max_episode_steps is not None and max_episode_steps != -1:  # -1: none, as in make
             if max_episode_steps < 1:

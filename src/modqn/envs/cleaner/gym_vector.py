@@ -35,6 +35,7 @@ from modqn.envs.cleaner.gym_env import (
 )
 from modqn.envs.cleaner.types import EnvParams, check_rules
 from modqn.envs.cleaner.viewer import compose_frame
+from modqn.envs.gym_vector_adapter import checked_vector_arguments
 from modqn.tree import update_rows, where_leading
 
 
@@ -169,17 +170,7 @@ class CleanerVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         **param_overrides: Any,
     ):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
-            raise TypeError(f"num_envs: expected a positive integer, got {num_envs!r}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs: must be at least 1, got {num_envs}")
-        try:
-            mode = AutoresetMode(autoreset_mode)
-        except ValueError:
-            raise ValueError(
-                f"autoreset_mode: expected one of {[m.value for m in AutoresetMode]}, got "
-                f"{autoreset_mode!r}"
-            ) from None
+        mode = checked_vector_arguments(num_envs, autoreset_mode)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or 'rgb_array' for the vector env, got {render_mode!r}"
