@@ -11,7 +11,7 @@ import optax
 from flax import struct
 
 from modqn.agent.losses import modqn_loss
-from modqn.agent.networks import Network, Params
+from modqn.agent.networks import Network, NetworkOutput, Params
 from modqn.agent.replay import Transition
 from modqn.config import Config, check_objectives
 
@@ -122,15 +122,13 @@ def make_update(
         )
 
         def loss_fn(params: Params):
-            online_tm1 = network.apply(without_frozen_gradients(params), batch.obs_tm1)
-            return modqn_loss(
-                online_tm1,
+            return _minibatch_loss(
+                config,
+                network,
+                without_frozen_gradients(params),
                 online_t,
                 target_t,
-                batch.action,
-                batch.reward,
-                batch.terminated,
-                config.train,
+                batch,
                 learn_decision_values,
             )
 
@@ -141,6 +139,30 @@ def make_update(
         return state.replace(params=params, opt_state=opt_state), metrics
 
     return update
+
+
+def _minibatch_loss(
+    config: Config,
+    network: Network,
+    params: Params,
+    online_t: NetworkOutput,
+    target_t: NetworkOutput,
+    batch: Transition,
+    learn_decision_values: jax.Array | bool,
+) -> tuple[jax.Array, dict]:
+    """(loss, metrics) of `modqn_loss` on `batch`, s through the networks of `params` and s'
+    already through the online and target networks: the update's loss and the live curves'."""
+    online_tm1 = network.apply(params, batch.obs_tm1)
+    return modqn_loss(
+        online_tm1,
+        online_t,
+        target_t,
+        batch.action,
+        batch.reward,
+        batch.terminated,
+        config.train,
+        learn_decision_values,
+    )
 
 
 LOSS_NAMES = ("loss_q", "loss_decision_value", "loss_scaling")
@@ -157,16 +179,8 @@ def make_losses(
 
     def losses(state: LearnerState, batch: Transition, learn_decision_values) -> jax.Array:
         online_t, target_t = network.apply_sets((state.params, state.target_params), batch.obs_t)
-        online_tm1 = network.apply(state.params, batch.obs_tm1)
-        _, metrics = modqn_loss(
-            online_tm1,
-            online_t,
-            target_t,
-            batch.action,
-            batch.reward,
-            batch.terminated,
-            config.train,
-            learn_decision_values,
+        _, metrics = _minibatch_loss(
+            config, network, state.params, online_t, target_t, batch, learn_decision_values
         )
         return jnp.stack([metrics[name] for name in LOSS_NAMES])
 
