@@ -299,10 +299,10 @@ def test_config_json_holds_only_the_options_of_its_env():
     }
     gym = Config(env=EnvConfig(id="minecart-rgb-v0", max_steps=50))
     assert gym.to_dict()["env"] == {"id": "minecart-rgb-v0", "max_steps": 50, "objectives": ()}
-    battery = EnvConfig(id="battery-v0", energy_start_spread=0.5).to_dict()
-    assert "max_chargers" not in battery and battery["energy_start_spread"] == 0.5
-    with pytest.raises(ConfigError, match="env.energy_start_spread: a Cleaner option, which gr"):
-        EnvConfig(id="grid-v0", energy_start_spread=0.5)
+    factory = EnvConfig(id="modqn.envs.toy:make_battery", energy_start_spread=0.5).to_dict()
+    assert factory["energy_start_spread"] == 0.5
+    with pytest.raises(ConfigError, match="env.energy_start_spread: a Cleaner option, which ba"):
+        EnvConfig(id="battery-v0", energy_start_spread=0.5)
     assert Config.from_dict(gym.to_dict()) == gym
     # The config.json of an older run on another env holds Cleaner's defaults: still read.
     older = {**gym.to_dict(), "env": {**gym.to_dict()["env"], "min_chargers": 1, "max_chargers": 2}}

@@ -88,19 +88,20 @@ class EnvConfig:
     """Learn only these of the environment's objectives (empty: all); a single one trains the
     single-objective agent that a module alone is measured against."""
     energy_start_spread: Annotated[float, at.Interval(ge=0, lt=1)] = 0.0
-    """Cleaner and battery-v0, training episodes only: exploring starts, energy uniform in
-    [1 - spread, 1] of a full battery at each start (0: full, as the paper); evaluation always
-    starts full."""
+    """Cleaner (and a factory of one's own, such as modqn.envs.toy:make_battery), training
+    episodes only: exploring starts, energy uniform in [1 - spread, 1] of a full battery at
+    each start (0: full, as the paper); evaluation always starts full."""
 
     def __post_init__(self) -> None:
         check_fields(self, "env")
         check_count_range(self, "chargers", "env.")
-        for name in CLEANER_OPTIONS:
-            require(
-                self.takes(name) or getattr(self, name) == getattr(EnvParams, name),
-                f"env.{name}",
-                f"a Cleaner option, which {self.id} does not take (got {getattr(self, name)})",
-            )
+        if not self.takes_cleaner_options:
+            for name in CLEANER_OPTIONS:
+                require(
+                    getattr(self, name) == getattr(EnvParams, name),
+                    f"env.{name}",
+                    f"a Cleaner option, which {self.id} does not take (got {getattr(self, name)})",
+                )
 
     def for_evaluation(self) -> EnvConfig:
         """The environment that evaluation plays: the training-only choices undone."""
@@ -112,18 +113,11 @@ class EnvConfig:
         (`module:factory`, which gets the whole EnvConfig); other environments have none."""
         return self.id == "cleaner-v0" or ":" in self.id
 
-    def takes(self, option: str) -> bool:
-        """Whether this environment reads `option`, one of CLEANER_OPTIONS: Cleaner and a
-        factory of one's own read them all; battery-v0 reads its exploring starts."""
-        return self.takes_cleaner_options or (
-            option == "energy_start_spread" and self.id == "battery-v0"
-        )
-
     def to_dict(self) -> dict:
         """The fields that apply to this environment: Cleaner's options only where it takes them."""
         data = dataclasses.asdict(self)
-        for name in CLEANER_OPTIONS:
-            if not self.takes(name):
+        if not self.takes_cleaner_options:
+            for name in CLEANER_OPTIONS:
                 del data[name]
         return data
 

@@ -107,11 +107,11 @@ def test_battery_exploring_starts_leave_a_battery_of_at_least_one_step():
     keys = jax.random.split(jax.random.key(0), 400)
     _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, env.default_params)
     assert set(np.asarray(states.energy).tolist()) == set(range(1, 11))
-    spread = make(EnvConfig(id="battery-v0", energy_start_spread=0.5))
-    assert spread.env.start_spread == 0.5
     from modqn.evaluation.rollouts import bound_env
 
-    assert bound_env(EnvConfig(id="battery-v0", energy_start_spread=0.5)).env == Battery()
+    own = EnvConfig(id="modqn.envs.toy:make_battery", energy_start_spread=0.5)
+    assert make(own).env.start_spread == 0.5
+    assert bound_env(own).env == Battery()
 
 
 def test_selected_objectives_cut_the_reward_and_the_spec_in_the_order_given():

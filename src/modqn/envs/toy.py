@@ -43,7 +43,8 @@ def _one_hot(index: jax.Array, size: int) -> jax.Array:
 
 @struct.dataclass
 class Corridor:
-    """Module docstring; `length` fixes the observation shape and so is static."""
+    """The module docstring's `Battery`; `length` fixes the observation shape and so is
+    static."""
 
     length: int = struct.field(pytree_node=False, default=7)
 
@@ -141,7 +142,8 @@ class BatteryState:
 
 @struct.dataclass
 class Battery:
-    """Module docstring; `length` fixes the observation shape and so is static."""
+    """The module docstring's `Battery`; `length` fixes the observation shape and so is
+    static."""
 
     length: int = struct.field(pytree_node=False, default=8)
     capacity: int = struct.field(pytree_node=False, default=40)
@@ -208,6 +210,7 @@ def make_grid(env_config=None):
 
 
 def make_battery(env_config=None):
-    """`Battery`, with `env.energy_start_spread` as its exploring starts (training only)."""
+    """`Battery`; as `modqn.envs.toy:make_battery`, a factory of one's own, it takes
+    `env.energy_start_spread` as its exploring starts (training only)."""
     env = Battery(start_spread=getattr(env_config, "energy_start_spread", 0.0))
     return env, _toy_params(env, env_config)
