@@ -162,19 +162,9 @@ def test_float_state_is_mo_gymnasiums():
     np.testing.assert_array_equal(got[: len(obs)], obs)
 
 
-def test_vmapped_steps_equal_single_steps():
+def test_vmapped_steps_equal_single_steps(vmapped_steps_equal_single_steps):
     env = DeepSeaTreasure("mirrored")
-    params = env.default_params
-    keys = jax.random.split(jax.random.key(1), 8)
-    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-    actions = jnp.arange(8) % 4
-    batched = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))(keys, states, actions, params)
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
-    for i in range(8):
-        _, state = reset(keys[i], params)
-        single = step(keys[i], state, actions[i], params)
-        for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(batched), strict=True):
-            np.testing.assert_array_equal(a, b[i])
+    vmapped_steps_equal_single_steps(env, env.default_params, jax.random.key(1), 8)
 
 
 def test_unknown_map_is_refused_by_name():

@@ -9,7 +9,6 @@ speed objective, 15 |velocity|, within `ATOL` too).
 import functools
 
 import jax
-import jax.numpy as jnp
 import mo_gymnasium as mo_gym
 import numpy as np
 import pytest
@@ -141,16 +140,6 @@ def test_reset_draws_mo_gymnasiums_start_distribution():
     assert len(np.unique(position)) > 4000
 
 
-def test_vmapped_steps_equal_single_steps():
+def test_vmapped_steps_equal_single_steps(vmapped_steps_equal_single_steps):
     env = MountainCar(add_speed_objective=True)
-    params = env.default_params
-    keys = jax.random.split(jax.random.key(2), 6)
-    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-    actions = jnp.arange(6) % 3
-    batched = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))(keys, states, actions, params)
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
-    for i in range(6):
-        _, state = reset(keys[i], params)
-        single = step(keys[i], state, actions[i], params)
-        for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(batched), strict=True):
-            np.testing.assert_array_equal(a, b[i])
+    vmapped_steps_equal_single_steps(env, env.default_params, jax.random.key(2), 6)
