@@ -15,7 +15,10 @@ model's returns depend on the model and those settings alone. A file named with 
 (tables.md with the headline counts, comparison.md beside the paper's numbers, tables.csv,
 table_*.tex). With
 `--bootstrap N`, the counts' spread over the seeds: each variant's models drawn again with
-replacement, N times, and the counts' 5th, 50th and 95th percentiles printed.
+replacement, N times, and the counts' 5th, 50th and 95th percentiles printed. With the random
+policy's returns, each module alone (the one-hot priority sets) against it, its mean's 5th
+and 95th percentiles over the same redraws (2,000 without `--bootstrap`). A reproduction's
+results.json is read as the evaluation of its models.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from modqn.envs.cleaner.constants import OBJECTIVE_SHORT
 from modqn.evaluation.morl_metrics import morl_summary
 from modqn.evaluation.paper_results import paper_priority_sets, paper_sums
 from modqn.evaluation.reporting import Table, headline_counts, make_table
-from modqn.evaluation.results import VARIANTS
+from modqn.evaluation.results import VARIANTS, modules_alone, modules_alone_lines
 
 SAME = ("episodes", "eval_seed", "max_steps", "which", "random_policy")
 
@@ -57,12 +60,34 @@ def pooled(results: list[dict], names: list[str]) -> dict:
     return out
 
 
+def from_reproduction(summary: dict) -> dict:
+    """A reproduction's results.json as `modqn evaluate --json` gives its models: its runs
+    were evaluated with the best checkpoints, under `priority_sets`."""
+    rows = [{"priorities": p} for p in summary["priority_sets"]]
+    return {
+        "episodes": summary["episodes"],
+        "eval_seed": summary["eval_seed"],
+        "max_steps": summary["eval_max_steps"],
+        "which": "best",
+        "random_policy": summary["random_policy"],
+        "variants": {v: rows for v in summary["per_seed_mean_returns"]},
+        "per_model": summary["per_seed_mean_returns"],
+        "runs": [{"path": path, "variant": v} for v, path in summary["runs"].items()],
+    }
+
+
+def read_json(path: str) -> dict:
+    result = json.loads(Path(path).read_text())
+    return from_reproduction(result) if "per_seed_mean_returns" in result else result
+
+
 def read_evaluation(name: str) -> dict:
-    """A `modqn evaluate --json` file; FILE:VARIANT keeps that variant's models only."""
+    """A `modqn evaluate --json` file or a reproduction's results.json; FILE:VARIANT keeps
+    that variant's models only."""
     path, _, variant = name.rpartition(":")
     if variant not in VARIANTS:
-        return json.loads(Path(name).read_text())
-    result = json.loads(Path(path).read_text())
+        return read_json(name)
+    result = read_json(path)
     if variant not in result["per_model"]:
         raise SystemExit(f"{name}: {path} has no {variant} models")
     return {
@@ -142,6 +167,10 @@ def main() -> None:
         baseline = {v: t.sums[0] for v, t in tables.items()}
         models = {v: len(m) for v, m in per_model.items()}
         print("\n".join(random_lines(baseline, random, better, models, sets[0])))
+        values = [random[o] for o in OBJECTIVE_SHORT]
+        draws = args.bootstrap or 2000
+        alone = modules_alone(per_model, sets, values, OBJECTIVE_SHORT, draws)
+        print("\n".join(modules_alone_lines(alone)))
 
 
 if __name__ == "__main__":

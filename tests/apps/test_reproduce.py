@@ -48,6 +48,14 @@ def test_reproduce_writes_everything(reproduced):
         assert counts == {
             o: int((seeds[:, i] > random[o]).sum()) for i, o in enumerate(random) if o != "total"
         }
+    for variant, rows in results["modules_alone"].items():  # (1, 0, 0), (0, 1, 0), (0, 0, 1)
+        seeds = np.array(results["per_seed_mean_returns"][variant])
+        assert [r["objective"] for r in rows] == ["ca", "fc", "rg"]
+        for i, row in enumerate(rows):
+            own = seeds[:, results["priority_sets"].index(row["priorities"]), i]
+            assert row["mean"] == pytest.approx(own.mean(), abs=1e-3)
+            assert row["models_beating_random"] == int((own > random[row["objective"]]).sum())
+    assert "## Each module alone" in (reproduced / "tables.md").read_text()
     for variant, use_dv in (("dv", True), ("nodv", False)):  # each folder trained its variant
         config = json.loads((reproduced / variant / "config.json").read_text())
         assert config["train"]["decision_values"] is use_dv, variant
@@ -215,9 +223,15 @@ def test_random_lines_name_each_objective_that_is_not_better_and_count_seeds():
     assert random_lines(baseline, random)[1].endswith("rg -49.4 against -44.0 (NOT better)")
 
 
-def test_the_terminal_summary_ends_with_the_random_policy_check(reproduced, capsys):
+def test_the_terminal_summary_ends_with_the_random_policy_check_and_each_module_alone(
+    reproduced, capsys
+):
     print_results(reproduced)
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[-2].startswith("MODQN-DV against a uniformly random policy at (1, 1, 1): ca ")
-    assert lines[-1].startswith("MODQN against a uniformly random policy at (1, 1, 1): ca ")
-    assert "of 2 seeds)" in lines[-1]
+    assert lines[-8].startswith("MODQN-DV against a uniformly random policy at (1, 1, 1): ca ")
+    assert lines[-7].startswith("MODQN against a uniformly random policy at (1, 1, 1): ca ")
+    assert "of 2 seeds)" in lines[-7]
+    modules = [(v, o) for v in ("MODQN-DV", "MODQN") for o in ("ca", "fc", "rg")]
+    for line, (variant, objective) in zip(lines[-6:], modules, strict=True):
+        assert line.startswith(f"{variant}, the {objective} module alone"), line
+        assert line.endswith("of 2 models above it)"), line

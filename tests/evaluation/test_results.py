@@ -14,6 +14,8 @@ from modqn.evaluation.paper_results import PAPER_PRIORITY_SETS
 from modqn.evaluation.results import (
     evaluate_loaded,
     models_beating_random,
+    modules_alone,
+    modules_alone_lines,
     print_against_random,
     print_summary,
     resolve_priority_sets,
@@ -85,6 +87,28 @@ def test_models_beating_random_count_strictly_above_per_set_and_objective():
     # ignored.
     counts = models_beating_random(per_model, (-3.0, 3.0, 1.0, 99.0))
     np.testing.assert_array_equal(counts["dv"], [[1, 1, 0], [2, 0, 0]])
+
+
+def test_modules_alone_reads_each_one_hot_sets_own_objective():
+    sets = np.array([[1, 1, 1], [0, 0, 1], [0, 2, 0], [1, 0, 1]], dtype=float)
+    models = np.zeros((3, 4, 3))
+    models[:, 1, 2] = [-10.0, -20.0, -60.0]  # rg alone: mean -30, two of three above -44
+    models[:, 2, 1] = 5.0  # fc alone, a priority of 2: every model the same
+    models[:, 1, 0] = models[:, 3, :] = 99.0  # not a module's own objective alone: ignored
+    alone = modules_alone({"dv": models}, sets, (-1.0, 4.0, -44.0, 0.0), ("ca", "fc", "rg"))
+    rg, fc = alone["dv"]
+    assert (rg["objective"], rg["priorities"], fc["objective"]) == ("rg", [0, 0, 1], "fc")
+    assert (rg["mean"], rg["models_beating_random"], rg["models"], rg["random"]) == (
+        -30.0,
+        2,
+        3,
+        -44.0,
+    )
+    assert -60.0 <= rg["p5"] < -30.0 < rg["p95"] <= -10.0  # redraws of the three models
+    assert fc["mean"] == fc["p5"] == fc["p95"] == 5.0 and fc["models_beating_random"] == 3
+    lines = modules_alone_lines(alone)
+    assert "the rg module alone (0, 0, 1): rg -30.0" in lines[0] and "NOT better" in lines[0]
+    assert "better; 3 of 3 models above it" in lines[1]
 
 
 def test_the_tables_print_each_cell(capsys):

@@ -29,7 +29,12 @@ from modqn.evaluation.reporting import (
     to_latex,
     to_markdown,
 )
-from modqn.evaluation.results import VARIANTS, models_beating_random
+from modqn.evaluation.results import (
+    VARIANTS,
+    models_beating_random,
+    modules_alone,
+    modules_alone_lines,
+)
 from modqn.host.job import Job
 from modqn.host.loggers import check_backends
 from modqn.host.parallel import Parallel, choose_core_groups, train_in_processes
@@ -268,8 +273,11 @@ def reproduce(
     }
     counts = write_reports(out, ours, paper)
     versus_random = beats_random(ours, random)
+    alone = modules_alone(per_model, sets, random, OBJECTIVE_SHORT)
     with open(out / "tables.md", "a") as f:
         f.write("\n" + random_markdown(ours, random, versus_random))
+        f.write("\n## Each module alone\n\n")
+        f.write("".join(f"- {line}\n" for line in modules_alone_lines(alone)))
     morl = {
         "ours": morl_summary({v: t.sums[:, :3] for v, t in ours.items()}, sets),
         "paper_numbers": morl_summary({v: t.sums[:, :3] for v, t in paper.items()}, sets),
@@ -306,6 +314,7 @@ def reproduce(
         "random_policy": dict(zip((*OBJECTIVE_SHORT, "total"), random.tolist(), strict=True)),
         "beats_random_at_baseline_priorities": versus_random,
         "seeds_beating_random": seeds_beating_random(per_model, random),
+        "modules_alone": alone,
         "morl": morl,
         "seconds": {
             "train": round(trained - started, 1),
@@ -360,6 +369,9 @@ def print_reproduction(summary: dict) -> None:
             summary.get("seeds_beating_random"),
             {v: summary["seeds"] for v in VARIANTS},
         )
+        console.print("\n".join(lines), highlight=False, soft_wrap=True)
+    if "modules_alone" in summary:
+        lines = modules_alone_lines(summary["modules_alone"])
         console.print("\n".join(lines), highlight=False, soft_wrap=True)
 
 

@@ -152,6 +152,60 @@ def models_beating_random(per_model: dict[str, np.ndarray], random) -> dict[str,
     }
 
 
+def modules_alone(
+    per_model: dict[str, np.ndarray],
+    sets: np.ndarray,
+    random,
+    objectives: tuple[str, ...],
+    draws: int = 2000,
+) -> dict[str, list[dict]]:
+    """Each module alone: per variant, for every priority set that switches on one module only
+    (one-hot), that module's own objective: the mean over the models, the 5th and 95th
+    percentiles of that mean over `draws` redraws of the models with replacement, how many
+    models beat the random policy and its return (per_model[v] [M, P, O]; random: one per
+    objective[, total]). A module learns its objective when it beats the random policy alone,
+    the redraws' 5th percentile included."""
+    rng = np.random.default_rng(0)
+    alone = [(i, int(np.argmax(p))) for i, p in enumerate(np.asarray(sets)) if np.sum(p > 0) == 1]
+    out = {}
+    for variant, models in per_model.items():
+        picks = rng.integers(len(models), size=(draws, len(models)))
+        rows = []
+        for i, o in alone:
+            returns = models[:, i, o]
+            low, high = np.percentile(returns[picks].mean(axis=1), (5, 95))
+            rows.append(
+                {
+                    "priorities": [float(x) for x in sets[i]],
+                    "objective": objectives[o],
+                    "mean": round(float(returns.mean()), 4),
+                    "p5": round(float(low), 4),
+                    "p95": round(float(high), 4),
+                    "models_beating_random": int((returns > random[o]).sum()),
+                    "models": len(models),
+                    "random": round(float(random[o]), 4),
+                }
+            )
+        out[variant] = rows
+    return out
+
+
+def modules_alone_lines(alone: dict[str, list[dict]]) -> list[str]:
+    """`modules_alone` as one line per variant and module."""
+    lines = []
+    for variant, rows in alone.items():
+        for r in rows:
+            word = "better" if r["p5"] > r["random"] else "NOT better"
+            lines.append(
+                f"{VARIANTS.get(variant, variant)}, the {r['objective']} module alone "
+                f"({', '.join(f'{x:g}' for x in r['priorities'])}): {r['objective']} "
+                f"{r['mean']:.1f} (5th to 95th percentile over the seeds {r['p5']:.1f} to "
+                f"{r['p95']:.1f}) against the random policy's {r['random']:.1f} ({word}; "
+                f"{r['models_beating_random']} of {r['models']} models above it)"
+            )
+    return lines
+
+
 def print_against_random(
     per_model: dict[str, np.ndarray], sets: np.ndarray, random, objectives: tuple[str, ...]
 ) -> None:
