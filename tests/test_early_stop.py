@@ -122,7 +122,11 @@ def _case(name: str, since: str, after_s: float, ignored: bool = False):
     return pytest.param(signum, since, after_s, ignored, id=tag)
 
 
-CASES = [_case("SIGINT", "armed", s, ignored) for s in MOMENTS_S for ignored in (False, True)]
+# Where SIGINT starts ignored, only the arming differs: until the work begins the same handler
+# is in place either way, so the ignored start is tried at the first moments after the arming
+# and once the work has begun (run.json), where the command's own handlers replace it.
+CASES = [_case("SIGINT", "armed", s) for s in MOMENTS_S]
+CASES += [_case("SIGINT", "armed", s, ignored=True) for s in MOMENTS_S[:2]]
 CASES += [_case(name, "armed", s) for name in ("SIGTERM", "SIGHUP") for s in (0.0, 1.0)]
 CASES += [_case("SIGINT", "run.json", s, ignored) for s in (0.0, 0.5) for ignored in (False, True)]
 CASES += [_case("SIGTERM", "run.json", 0.0)]
