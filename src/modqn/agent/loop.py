@@ -17,6 +17,7 @@ with the same pieces.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -287,13 +288,36 @@ def over_seeds(
     backend: str | None = None,
 ) -> Callable[[TrainState, jax.Array], tuple[TrainState, StepMetrics]]:
     """`run_chunk(states, t0)` for states with a leading seed axis, as `train.seed_layout`
-    says: `vmap` (one batched program) or `map` (a `lax.map`, one seed after another, each
-    computing exactly what it computes alone); 'auto' is map on CPU and vmap elsewhere."""
+    says: `vmap` (one batched program) or `map` (one seed after another, each computing
+    exactly what it computes alone); 'auto' is map on CPU and vmap elsewhere.
+
+    The map is a `fori_loop` that writes each seed's new state back into the batch in place,
+    not a `lax.map`: the map's stacked output would hold a second copy of every seed's state,
+    replay memory included (docs/performance.md, "Seeds in one program")."""
     if seed_layout == "auto":
         seed_layout = "map" if (backend or jax.default_backend()) == "cpu" else "vmap"
     if seed_layout == "vmap":
         return jax.vmap(run_chunk, in_axes=(0, None))
-    return lambda states, t0: jax.lax.map(lambda state: run_chunk(state, t0), states)
+
+    def mapped(states: TrainState, t0: jax.Array) -> tuple[TrainState, StepMetrics]:
+        seeds = jax.tree.leaves(states)[0].shape[0]
+        _, shapes = jax.eval_shape(run_chunk, jax.tree.map(lambda x: x[0], states), t0)
+        metrics = jax.tree.map(lambda s: jnp.zeros((seeds, *s.shape), s.dtype), shapes)
+
+        def one_seed(i, carry):
+            states, metrics = carry
+            state = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, 0, False), states)
+            state, out = run_chunk(state, t0)
+            put = functools.partial(_put, index=i)
+            return jax.tree.map(put, states, state), jax.tree.map(put, metrics, out)
+
+        return jax.lax.fori_loop(0, seeds, one_seed, (states, metrics))
+
+    return mapped
+
+
+def _put(batch: jax.Array, item: jax.Array, index: jax.Array) -> jax.Array:
+    return jax.lax.dynamic_update_index_in_dim(batch, item, index, 0)
 
 
 def seed_keys(first_seed: int, num_seeds: int) -> jax.Array:
