@@ -326,30 +326,20 @@ class Config:
         )
 
     @staticmethod
-    def paper(env_id: str = "cleaner-v0") -> Config:
+    def paper() -> Config:
         """The paper's table plus the reference's choices: 1M steps, SAME padding, lr 1e-4."""
-        return Config(env=EnvConfig(id=env_id), preset="paper")
+        return Config(preset="paper")
 
     @staticmethod
-    def quick(env_id: str = "cleaner-v0") -> Config:
+    def quick() -> Config:
         """Learns visibly on a 2-core CPU in about 15 minutes per seed (VALID padding, with a
         border of 1 so that the networks see the whole view, the agent's energy included).
-
-        Two deviations from the paper let the recharging module learn to recharge alone in a
-        tenth of its budget (docs/results.md, "Each module alone"): the replay memory holds
-        100,000 transitions, so that the rare ones of a low battery reaching a charger stay in
-        it for the whole run instead of for 5 episodes; and on Cleaner (`env_id`), training
-        episodes start with energy uniform in [0.1, 1] (exploring starts; evaluation starts
-        full).
         Evaluated over the paper's 100 episodes per model and priority set: over 20, the
         layouts' noise alone moved the random policy's recharging return by 7 points."""
-        spread = 0.9 if env_id == "cleaner-v0" else 0.0  # exploring starts: Cleaner's option
         return Config(
-            env=EnvConfig(id=env_id, energy_start_spread=spread),
             network=NetworkConfig(padding="VALID", border=1),
             train=TrainConfig(
                 total_steps=100_000,
-                replay_size=100_000,
                 learning_rate=2.5e-4,
                 learning_starts=5_000,
                 epsilon_decay_steps=40_000,
@@ -361,10 +351,10 @@ class Config:
         )
 
     @staticmethod
-    def smoke(env_id: str = "cleaner-v0") -> Config:
+    def smoke() -> Config:
         """Seconds, for CI: tiny everything, end to end."""
         return Config(
-            env=EnvConfig(id=env_id, max_steps=100),
+            env=EnvConfig(max_steps=100),
             network=NetworkConfig(padding="VALID", hidden=16),
             train=TrainConfig(
                 total_steps=400,
@@ -381,11 +371,9 @@ class Config:
         )
 
     @staticmethod
-    def preset_named(name: str, env_id: str | None = None) -> Config:
-        """The preset `name` for the environment `env_id` (default: Cleaner): a preset's
-        Cleaner options apply to Cleaner alone."""
+    def preset_named(name: str) -> Config:
         require(name in PRESETS, "preset", f"unknown {name!r}, choose one of {', '.join(PRESETS)}")
-        return getattr(Config, name)(env_id or "cleaner-v0")
+        return getattr(Config, name)()
 
     def replace(self, **sections) -> Config:
         return dataclasses.replace(self, **sections)
