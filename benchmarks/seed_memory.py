@@ -3,7 +3,7 @@ written back into the batch in place) against a `lax.map` over the seeds, whose 
 holds a second copy of every state (docs/performance.md, "Seeds in one program").
 
 python benchmarks/seed_memory.py [--seeds 4] [--chunks 3] [--chunk-steps 200]
-    The quick preset (replay memory of 100,000) with `--seeds` seeds, each layout in a fresh
+    The quick preset with a replay memory of 100,000 and `--seeds` seeds, each layout in a fresh
     process: the peak resident memory after the state's init and after `--chunks` chunks
     (learning from the first), and a digest of the final states and metrics, which must agree.
 """
@@ -39,7 +39,9 @@ def measure(layout: str, seeds: int, chunks: int, chunk_steps: int) -> dict:
     if layout == "lax.map":
         runner.over_seeds = lax_map
     config = Config.quick()
-    train = dataclasses.replace(config.train, chunk_steps=chunk_steps, learning_starts=chunk_steps)
+    train = dataclasses.replace(
+        config.train, replay_size=100_000, chunk_steps=chunk_steps, learning_starts=chunk_steps
+    )
     init, run_chunk = runner.compiled_trainer(config.replace(train=train), seeds)
     state = jax.block_until_ready(init(loop.seed_keys(0, seeds)))
     after_init = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
