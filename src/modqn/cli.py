@@ -200,6 +200,20 @@ def logged_backends(run: Path) -> tuple[str, ...]:
     return tuple(json.loads(path.read_text())) if path.is_file() else ()
 
 
+@contextlib.contextmanager
+def _stopped_saying(kept):
+    """The command's work, stopped by Ctrl-C, SIGTERM or SIGHUP as one `Interrupted` saying
+    `kept()`, what was kept, read once stopped. Until here a stop ended the command at once
+    (`modqn.early_stop`)."""
+    from modqn.host.signals import stopping_on_signals
+
+    try:
+        with stopping_on_signals():
+            yield
+    except KeyboardInterrupt as stop:
+        raise Interrupted(kept(), getattr(stop, "signum", None)) from None
+
+
 def _train(argv: list[str]) -> None:
     argv = env_flag(argv)
     pre = argparse.ArgumentParser(add_help=False)
@@ -225,28 +239,24 @@ def _train(argv: list[str]) -> None:
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),
     )
     from modqn.host.runner import train_run
-    from modqn.host.signals import stopping_on_signals
 
     if args.resume and args.out and args.out.resolve() != args.resume.resolve():
         raise ConfigError(
             f"--out {args.out}: a resumed run stays in its folder; give --resume alone"
         )
     out = args.resume or args.out or Path("runs") / f"{config.preset}-{args.variant}"
-    try:
-        with stopping_on_signals():  # until here a stop ended the command at once (early_stop)
-            path = train_run(
-                config,
-                out,
-                seeds=args.seeds,
-                seed=args.seed,
-                resume=args.resume is not None,
-                force=args.force,
-                progress=args.progress,
-                accept_config_changes=args.accept_config_changes,
-                log=args.log,
-            )
-    except KeyboardInterrupt as stop:
-        raise Interrupted(train_kept(Path(out)), getattr(stop, "signum", None)) from None
+    with _stopped_saying(lambda: train_kept(Path(out))):
+        path = train_run(
+            config,
+            out,
+            seeds=args.seeds,
+            seed=args.seed,
+            resume=args.resume is not None,
+            force=args.force,
+            progress=args.progress,
+            accept_config_changes=args.accept_config_changes,
+            log=args.log,
+        )
     print(f"run written to {path}")
 
 
@@ -273,24 +283,20 @@ def _evaluate(argv: list[str]) -> None:
 def _reproduce(argv: list[str]) -> None:
     args = tyro.cli(ReproduceArgs, args=argv, prog="modqn reproduce")
     from modqn.apps.reproduce import reproduce
-    from modqn.host.signals import stopping_on_signals
 
     out = args.out or Path("runs") / f"reproduce-{args.preset}"
-    try:
-        with stopping_on_signals():  # until here a stop ended the command at once (early_stop)
-            reproduce(
-                args.preset,
-                seeds=args.seeds,
-                out=out,
-                episodes=args.episodes,
-                progress=args.progress,
-                parallel=args.parallel,
-                decision_value_losses=args.decision_value_losses,
-                steps=args.steps,
-                log=args.log,
-            )
-    except KeyboardInterrupt as stop:
-        raise Interrupted(reproduce_kept(out), getattr(stop, "signum", None)) from None
+    with _stopped_saying(lambda: reproduce_kept(out)):
+        reproduce(
+            args.preset,
+            seeds=args.seeds,
+            out=out,
+            episodes=args.episodes,
+            progress=args.progress,
+            parallel=args.parallel,
+            decision_value_losses=args.decision_value_losses,
+            steps=args.steps,
+            log=args.log,
+        )
 
 
 def _render(argv: list[str]) -> None:
