@@ -16,8 +16,8 @@ model's returns depend on the model and those settings alone. A file named with 
 table_*.tex). With
 `--bootstrap N`, the counts' spread over the seeds: each variant's models drawn again with
 replacement, N times, and the counts' 5th, 50th and 95th percentiles printed. With the random
-policy's returns, each module alone (the one-hot priority sets) against it, its mean's 5th
-and 95th percentiles over the same redraws (2,000 without `--bootstrap`). A reproduction's
+policy's returns, each module alone (the one-hot priority sets) against it, with its mean's
+5th and 95th percentiles over N redraws of the seeds (2,000 without `--bootstrap`). A reproduction's
 results.json is read as the evaluation of its models.
 """
 
