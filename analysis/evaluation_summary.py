@@ -3,7 +3,7 @@ policy) from the JSON of `modqn evaluate`, for runs that several `modqn train` c
 
 modqn evaluate DV_RUN [DV_RUN ...] NODV_RUN [NODV_RUN ...] --random --json > evaluation.json
 python analysis/evaluation_summary.py evaluation.json [more.json[:dv|:nodv] ...] [--out DIR]
-    [--bootstrap N]
+    [--bootstrap N] [--plot FILE]
 
 `modqn reproduce` trains all seeds of a variant in one run folder; this pools the models of
 every run folder of a variant instead (the JSON's per_model), with the same arithmetic. Several
@@ -17,7 +17,9 @@ table_*.tex). With
 `--bootstrap N`, the counts' spread over the seeds: each variant's models drawn again with
 replacement, N times, and the counts' 5th, 50th and 95th percentiles printed. With the random
 policy's returns, each module alone (the one-hot priority sets) against it, with its mean's
-5th and 95th percentiles over N redraws of the seeds (2,000 without `--bootstrap`). A reproduction's
+5th and 95th percentiles over N redraws of the seeds (2,000 without `--bootstrap`). With `--plot
+FILE`, the pooled models' returns under each priority set are drawn as `modqn evaluate --plot`
+draws them (with the random policy's line where the files hold it). A reproduction's
 results.json is read as the evaluation of its models.
 """
 
@@ -33,8 +35,9 @@ from modqn.apps.reproduce import random_lines, seeds_beating_random, write_repor
 from modqn.envs.cleaner.constants import OBJECTIVE_SHORT
 from modqn.evaluation.morl_metrics import morl_summary
 from modqn.evaluation.paper_results import paper_priority_sets, paper_sums
+from modqn.evaluation.plots import plot_priority_sets
 from modqn.evaluation.reporting import Table, headline_counts, make_table
-from modqn.evaluation.results import VARIANTS, modules_alone, modules_alone_lines
+from modqn.evaluation.results import PLOT_SUFFIXES, VARIANTS, modules_alone, modules_alone_lines
 
 SAME = ("episodes", "eval_seed", "max_steps", "which", "random_policy")
 
@@ -125,6 +128,7 @@ def main() -> None:
     parser.add_argument("evaluation", nargs="+")
     parser.add_argument("--out", type=Path, help="write the paper's tables of the pooled models")
     parser.add_argument("--bootstrap", type=int, default=0, help="draws of the seeds (0: none)")
+    parser.add_argument("--plot", type=Path, help="draw the returns under each priority set")
     args = parser.parse_args()
     results = [read_evaluation(name) for name in args.evaluation]
     result = pooled(results, args.evaluation)
@@ -136,7 +140,19 @@ def main() -> None:
         set(per_model) != {"dv", "nodv"} or not np.array_equal(sets, paper_priority_sets())
     ):
         raise SystemExit("--out: the tables need both variants and the paper's ten priority sets")
+    if args.plot is not None and args.plot.suffix.lower() not in PLOT_SUFFIXES:
+        raise SystemExit(f"--plot: {args.plot} is not a {', '.join(PLOT_SUFFIXES)} file name")
     tables = {v: make_table(VARIANTS[v], sets, m.mean(axis=0)) for v, m in per_model.items()}
+    if args.plot is not None:
+        random = result.get("random_policy")
+        plot_priority_sets(
+            {VARIANTS[v]: m for v, m in per_model.items()},
+            sets,
+            args.plot,
+            random=None if random is None else [random[o] for o in (*OBJECTIVE_SHORT, "total")],
+            objectives=OBJECTIVE_SHORT,
+        )
+        print(f"drawn to {args.plot}")
     print(f"{result['episodes']} episodes per model and priority set")
     for v, m in per_model.items():
         cells = zip((*OBJECTIVE_SHORT, "total"), tables[v].sums[0], strict=True)

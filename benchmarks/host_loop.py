@@ -36,9 +36,8 @@ def main() -> None:
     bare = args.steps / (time.perf_counter() - started)
     envs.close()
 
-    base = Config.quick()
+    base = Config.quick(args.env)
     config = base.replace(
-        env=dataclasses.replace(base.env, id=args.env),
         train=dataclasses.replace(
             base.train,
             total_steps=3 * args.steps,

@@ -193,6 +193,37 @@ def test_resume_continues_with_the_runs_own_settings(tmp_path, capsys):
     assert info["steps_done"] == 400 and info["status"] == "complete" and info["seeds"] == [0, 1]
 
 
+def test_the_default_preset_gives_cleaner_its_own_settings_alone(monkeypatch, tmp_path, capsys):
+    import modqn.host.runner as runner
+
+    trained = []
+
+    def recorded(config, *args, **kwargs):
+        trained.append(config)
+        raise ConfigError("recorded")  # nothing trains
+
+    monkeypatch.setattr(runner, "train_run", recorded)
+    for env in ([], ["--env", "corridor-v0"], ["--env.id=deep-sea-treasure-jax-v0"]):
+        assert main(["train", *env, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    settings = [
+        (c.env.id, c.env.energy_start_spread, c.train.reward_coupling, c.train.epsilon_end)
+        for c in trained
+    ]
+    assert settings == [
+        ("cleaner-v0", 0.9, 0.3, 0.3),
+        ("corridor-v0", 0.0, 0.1, 0.1),
+        ("deep-sea-treasure-jax-v0", 0.0, 0.1, 0.1),
+    ]
+    assert {c.train.replay_size for c in trained} == {100_000}
+    capsys.readouterr()
+    argv = ["train", "--env", "corridor-v0", "--env.energy-start-spread", "0.5"]
+    with pytest.raises(SystemExit) as exit_info:  # asked for: refused by the parser, by name
+        main([*argv, "--out", str(tmp_path / "run")])
+    assert exit_info.value.code == 2 and len(trained) == 3
+    err = " ".join(capsys.readouterr().err.replace("│", " ").split())
+    assert "env.energy_start_spread: a Cleaner option, which corridor-v0 does not take" in err
+
+
 def test_module_flags_reach_the_config_and_a_missing_source_is_named(tmp_path, capsys):
     out, nowhere = tmp_path / "added", tmp_path / "nowhere"
     argv = ["train", "--preset", "smoke", "--out", str(out), "--no-progress"]

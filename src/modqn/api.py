@@ -34,13 +34,15 @@ def train(
     `modqn.envs.register(id, modqn.envs.registry.Fixed(env, params))`). `log`: the backends
     of its live training curves, as `modqn train --log` (tensorboard, wandb).
     """
-    config = config or Config.quick()
-    if isinstance(env, str):
-        config = config.replace(env=dataclasses.replace(config.env, id=env))
-    elif env is not None:
+    env_id = env if isinstance(env, str) or env is None else None
+    if env is not None and env_id is None:
         bound = bind(env)
         register(bound.spec.id, Fixed(bound.env, bound.params))
-        config = config.replace(env=dataclasses.replace(config.env, id=bound.spec.id))
+        env_id = bound.spec.id
+    if config is None:
+        config = Config.quick(env_id or "cleaner-v0")
+    elif env_id is not None:
+        config = config.replace(env=dataclasses.replace(config.env, id=env_id))
     from modqn.host.runner import train_run
 
     path = train_run(

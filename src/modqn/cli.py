@@ -219,6 +219,7 @@ def _train(argv: list[str]) -> None:
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--resume", type=Path, default=None)
+    pre.add_argument("--env.id", dest="env_id", default=None)
     known, _ = pre.parse_known_args(argv)
     if known.resume is not None and known.preset is None:
         from modqn.host.checkpoint import read_config, read_run_info
@@ -233,7 +234,8 @@ def _train(argv: list[str]) -> None:
             log=logged_backends(known.resume),
         )
     else:
-        default = TrainArgs(config=Config.preset_named(known.preset or "quick"))
+        # A preset for the environment: its Cleaner options apply to Cleaner alone.
+        default = TrainArgs(config=Config.preset_named(known.preset or "quick", known.env_id))
     args = tyro.cli(TrainArgs, args=argv, default=default, prog="modqn train")
     config = args.config.replace(
         train=dataclasses.replace(args.config.train, decision_values=args.variant == "dv"),

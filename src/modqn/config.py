@@ -326,23 +326,41 @@ class Config:
         )
 
     @staticmethod
-    def paper() -> Config:
+    def paper(env_id: str = "cleaner-v0") -> Config:
         """The paper's table plus the reference's choices: 1M steps, SAME padding, lr 1e-4."""
-        return Config(preset="paper")
+        return Config(env=EnvConfig(id=env_id), preset="paper")
 
     @staticmethod
-    def quick() -> Config:
+    def quick(env_id: str = "cleaner-v0") -> Config:
         """Learns visibly on a 2-core CPU in about 15 minutes per seed (VALID padding, with a
         border of 1 so that the networks see the whole view, the agent's energy included).
+
+        Deviations from the paper let each module, the recharging one included, learn its own
+        behaviour in a tenth of the paper's budget (docs/results.md, "Each module alone"):
+        - the replay memory holds 100,000 transitions, so that the rare ones of a low battery
+          reaching a charger stay in it for the whole run instead of for 5 episodes;
+        on Cleaner (`env_id`):
+        - training episodes start with energy uniform in [0.1, 1] (exploring starts;
+          evaluation starts full);
+        - the reward coupling is 0.3: at gamma 0.99 a full battery's whole stake in rg is
+          0.0075, so the recharging module's choices at high energy come from the coupled
+          rewards, and at the reference's 0.1 they are too small to be learned in this budget;
+        - exploration ends at epsilon 0.3, so that each module's own choice leads the
+          combined one in more of the steps it learns from.
         Evaluated over the paper's 100 episodes per model and priority set: over 20, the
         layouts' noise alone moved the random policy's recharging return by 7 points."""
+        cleaner = env_id == "cleaner-v0"
         return Config(
+            env=EnvConfig(id=env_id, energy_start_spread=0.9 if cleaner else 0.0),
             network=NetworkConfig(padding="VALID", border=1),
             train=TrainConfig(
                 total_steps=100_000,
+                replay_size=100_000,
                 learning_rate=2.5e-4,
                 learning_starts=5_000,
                 epsilon_decay_steps=40_000,
+                epsilon_end=0.3 if cleaner else TrainConfig.epsilon_end,
+                reward_coupling=0.3 if cleaner else TrainConfig.reward_coupling,
                 target_update_period=1_000,
                 chunk_steps=5_000,
             ),
@@ -351,10 +369,10 @@ class Config:
         )
 
     @staticmethod
-    def smoke() -> Config:
+    def smoke(env_id: str = "cleaner-v0") -> Config:
         """Seconds, for CI: tiny everything, end to end."""
         return Config(
-            env=EnvConfig(max_steps=100),
+            env=EnvConfig(id=env_id, max_steps=100),
             network=NetworkConfig(padding="VALID", hidden=16),
             train=TrainConfig(
                 total_steps=400,
@@ -371,9 +389,11 @@ class Config:
         )
 
     @staticmethod
-    def preset_named(name: str) -> Config:
+    def preset_named(name: str, env_id: str | None = None) -> Config:
+        """The preset `name` for the environment `env_id` (default: Cleaner): a preset's
+        Cleaner options apply to Cleaner alone."""
         require(name in PRESETS, "preset", f"unknown {name!r}, choose one of {', '.join(PRESETS)}")
-        return getattr(Config, name)()
+        return getattr(Config, name)(env_id or "cleaner-v0")
 
     def replace(self, **sections) -> Config:
         return dataclasses.replace(self, **sections)

@@ -293,8 +293,8 @@ def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: b
     budget); vector envs use its MLP torso."""
     from modqn.config import Config
 
-    base = Config.quick()
     env_id = modqn_env_id(setup.id)
+    base = Config.quick(env_id)
     # On a port the whole loop is one program and each chunk's end (a checkpoint, the logs)
     # is most of a small budget's time: 0.6 s each, 50 of them at 5,000 steps in chunks of 100.
     on_port = env_id != setup.id
@@ -313,7 +313,8 @@ def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: b
         decision_values=decision_values,
         best_window=min(base.train.best_window, 10) if steps < 10_000 else base.train.best_window,
     )
-    env = dataclasses.replace(base.env, id=env_id)
+    # The baselines train on the environment as it is: full starts for every side.
+    env = dataclasses.replace(base.env, id=env_id, energy_start_spread=0.0)
     return base.replace(env=env, train=train)
 
 

@@ -107,7 +107,7 @@ def bench_mo_gymnasium(port: Port, steps: int = 3000, repeats: int = 3) -> dict:
 def loop_config(env_id: str, steps: int, rounds: int = 3) -> Config:
     """MODQN-DV at the quick preset's learner (its MLP torso on vector observations) on
     `env_id`, in chunks of `steps`, learning from the first step on: the loop both sides time."""
-    base = Config.quick()
+    base = Config.quick(env_id)
     train = dataclasses.replace(
         base.train,
         learning_starts=0,
