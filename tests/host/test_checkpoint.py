@@ -1,13 +1,15 @@
-"""Checkpoint stores: packed saves, damage caught by checksums, checkpoints written before
-packing."""
+"""Checkpoint stores: packed saves, large leaves saved apart, damage caught by checksums,
+checkpoints written before packing or before leaves were saved apart."""
 
 import re
 
+import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 import pytest
 from test_packed import _assert_bits_equal, _tree
 
+import modqn.host.checkpoint as checkpoint
 from modqn.config import ConfigError
 from modqn.host.checkpoint import CheckpointStore, make_file_folder
 
@@ -38,6 +40,43 @@ def test_checkpoints_written_before_packing_still_restore(tmp_path):
     assert step == 5 and restored_meta == meta
     _assert_bits_equal(restored_state, state)
     _assert_bits_equal(best, params)
+    store.close()
+
+
+def test_large_leaves_are_saved_apart_and_older_checkpoints_restore_beside_them(
+    tmp_path, monkeypatch
+):
+    obs = jax.random.randint(jax.random.key(0), (2, 20_000), 0, 256).astype(jnp.uint8)
+    tree = {"obs": obs, "obs_t": obs[::-1], "n": jnp.arange(3), "w": jnp.linspace(0, 1, 5)}
+    meta = {"step": 1, "best_score": [0.0], "episodes": [0]}
+    monkeypatch.setattr(checkpoint, "LARGE_LEAF_BYTES", None)  # as before leaves went apart
+    old = CheckpointStore(tmp_path / "old")
+    old.save(1, tree, tree["w"], tree["w"], meta)
+    old.close()
+    monkeypatch.setattr(checkpoint, "LARGE_LEAF_BYTES", 10_000)  # the two uint8 leaves
+    new = CheckpointStore(tmp_path / "new")
+    new.save(1, tree, tree["w"], tree["w"], meta)
+    new.close()
+    folders = {name: tmp_path / name / "checkpoints" / "1" for name in ("old", "new")}
+    assert not (folders["old"] / "large_state").exists()
+    assert (folders["new"] / "large_state").is_dir()
+    assert not (folders["new"] / "large_params").exists()  # no leaf of the params is large
+    for name in ("old", "new"):
+        store = CheckpointStore(tmp_path / name, read_only=True)
+        step, state, best, restored_meta = store.restore_latest(tree, tree["w"])
+        assert step == 1 and restored_meta == meta
+        _assert_bits_equal(state, tree)
+        _assert_bits_equal(best, tree["w"])
+        store.close()
+    # Damage in a leaf saved apart is caught by its checksum, as in the packed arrays.
+    files = [f for f in (folders["new"] / "large_state").rglob("*") if f.is_file()]
+    data_file = max(files, key=lambda f: f.stat().st_size)
+    data = bytearray(data_file.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    data_file.write_bytes(bytes(data))
+    store = CheckpointStore(tmp_path / "new", read_only=True)
+    with pytest.warns(UserWarning, match="large_state"), pytest.raises(checkpoint.RunError):
+        store.restore_latest(tree, tree["w"])
     store.close()
 
 

@@ -47,6 +47,18 @@ def test_pack_is_one_array_per_dtype_and_unpack_is_bit_exact():
     _assert_bits_equal(unpack_tree(pack_tree(tree["w"]), like), tree["w"])
 
 
+def test_large_leaves_are_flat_views_of_their_own_and_unpack_bit_exact():
+    tree = _tree()
+    packed = pack_tree(tree, large_bytes=20)  # w's 2x3 float32 (24 bytes), leaf 5 of 7
+    assert list(packed) == ["int32", "bool", "uint32", "uint8", "float32", "leaf5"]
+    assert np.shares_memory(packed["leaf5"], np.asarray(tree["w"][0]))  # no copy
+    np.testing.assert_array_equal(packed["leaf5"], np.arange(6))
+    assert len(packed["float32"]) == 1 + 3
+    _assert_bits_equal(unpack_tree(packed, tree, large_bytes=20), tree)
+    with pytest.raises(ValueError, match="packed arrays"):  # another layout: refused
+        unpack_tree(packed, tree)
+
+
 def test_unpack_into_shapes_alone_honours_jax_default_device():
     # Two CPU devices need a process of their own (the number is fixed when JAX starts).
     code = """

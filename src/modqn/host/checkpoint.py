@@ -18,8 +18,9 @@ interrupted save never touches the previous checkpoint; a checkpoint that fails 
 reported by path and the previous one is used instead.
 
 Trees are saved packed (`modqn.host.packed`: one flat array per dtype, with checksums that a
-restore compares). The unpacked format (items `state` and `params` instead of `packed_state`
-and `packed_params`), and checkpoints without checksums, restore too.
+restore compares), their largest leaves apart (items large_state and large_params). The
+unpacked format (items `state` and `params` instead of `packed_state` and `packed_params`),
+and checkpoints without checksums, restore too.
 """
 
 from __future__ import annotations
@@ -42,7 +43,14 @@ import orbax.checkpoint as ocp
 from modqn.config import Config, ConfigError, check_objectives
 from modqn.envs import EnvSpec, EnvSpecError, check_same_learner_view
 from modqn.host.orbax_log import orbax_log_kept
-from modqn.host.packed import checksums, pack_tree, packed_like, unpack_tree, verify_checksums
+from modqn.host.packed import (
+    LEAF,
+    checksums,
+    pack_tree,
+    packed_like,
+    unpack_tree,
+    verify_checksums,
+)
 from modqn.host.signals import stops_held
 from modqn.tree import device_of
 
@@ -254,6 +262,20 @@ CHECKSUMS = "checksums"
 """The meta key of the packed arrays' checksums: {item: {array name: CRC-32}}."""
 
 
+LARGE_LEAF_BYTES = 1 << 24
+"""A leaf of this many bytes or more (the replay memory's observations) is saved apart, as
+its own array, without the copy that packing it with the others would make."""
+
+
+def _items(name: str, tree) -> dict[str, dict]:
+    """A tree's checkpoint items: packed_<name>, its leaves packed one array per dtype, and,
+    where it has leaves of LARGE_LEAF_BYTES or more, large_<name>, those leaves apart."""
+    packed = pack_tree(tree, LARGE_LEAF_BYTES)
+    large = {key: array for key, array in packed.items() if key.startswith(LEAF)}
+    small = {key: array for key, array in packed.items() if key not in large}
+    return {f"packed_{name}": small} | ({f"large_{name}": large} if large else {})
+
+
 def _save_args(items: dict[str, dict], meta: dict) -> ocp.args.Composite:
     sums = {item: checksums(packed) for item, packed in items.items()}
     saves = {item: ocp.args.StandardSave(packed) for item, packed in items.items()}
@@ -275,8 +297,8 @@ class CheckpointStore:
     def save(self, step: int, state, params, best_params, meta: dict) -> None:
         """Save the training state and the best params at `step` (both atomic), each packed
         array with its checksum in the checkpoint's meta."""
-        best = {"packed_params": pack_tree(best_params)}
-        periodic = {"packed_state": pack_tree(state), "packed_params": pack_tree(params)}
+        best = _items("params", best_params)
+        periodic = _items("state", state) | _items("params", params)
         for manager, items in ((self.best, best), (self.periodic, periodic)):
             self._save(manager, step, items, meta)
 
@@ -299,12 +321,22 @@ class CheckpointStore:
         (without the checksums, which are compared here: ChecksumError if they differ)."""
         folder = Path(manager.directory) / str(step)
         unpacked = {name: (folder / name).exists() for name in trees}
-        args = {
-            (name if unpacked[name] else f"packed_{name}"): ocp.args.StandardRestore(
-                _abstract(like) if unpacked[name] else packed_like(like)
-            )
-            for name, like in trees.items()
-        }
+        large_bytes = {
+            name: LARGE_LEAF_BYTES if (folder / f"large_{name}").exists() else None
+            for name in trees
+        }  # without a large_<name> item, every leaf is packed (no leaf is that large, or the
+        # checkpoint was written before leaves were saved apart)
+        args = {}
+        for name, like in trees.items():
+            if unpacked[name]:
+                args[name] = ocp.args.StandardRestore(_abstract(like))
+                continue
+            abstract = packed_like(like, large_bytes[name])
+            large = {key: s for key, s in abstract.items() if key.startswith(LEAF)}
+            small = {key: s for key, s in abstract.items() if key not in large}
+            args[f"packed_{name}"] = ocp.args.StandardRestore(small)
+            if large:
+                args[f"large_{name}"] = ocp.args.StandardRestore(large)
         args["meta"] = ocp.args.JsonRestore()
         with stops_held():  # Orbax's event loop runs to its end
             restored = manager.restore(step, args=ocp.args.Composite(**args))
@@ -315,9 +347,12 @@ class CheckpointStore:
             if unpacked[name]:
                 out[name] = restored[name]
                 continue
-            item = f"packed_{name}"
-            verify_checksums(restored[item], sums.get(item, {}), str(folder / item))
-            out[name] = unpack_tree(restored[item], like, device_of(like))
+            arrays = {}
+            for item in (f"packed_{name}", f"large_{name}"):
+                if item in args:
+                    verify_checksums(restored[item], sums.get(item, {}), str(folder / item))
+                    arrays |= dict(restored[item])
+            out[name] = unpack_tree(arrays, like, device_of(like), large_bytes[name])
         return out | ({"meta": saved_meta} if meta else {})
 
     def steps(self) -> list[int]:
@@ -357,7 +392,7 @@ class CheckpointStore:
                 self._set_aside_after(step)
                 if stand_in and not any(s <= step for s in self.best.all_steps()):
                     # best/ lost: written again, so that a complete run still has best params
-                    self._save(self.best, step, {"packed_params": pack_tree(best)}, meta)
+                    self._save(self.best, step, _items("params", best), meta)
             return step, restored["state"], best, meta
         if steps:
             raise RunError(

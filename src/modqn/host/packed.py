@@ -2,9 +2,14 @@
 
 Orbax's cost is per array (about 3 ms each) and a training state has some 240 of them, so
 checkpoints store a tree as a few flat arrays (`pack_tree`, undone bit for bit by
-`unpack_tree`). Orbax checks a checkpoint's structure but not its bytes: `checksums` of the
-packed arrays are saved beside them and compared on restore (`verify_checksums`), so a file
-whose bytes changed on disk is reported as damaged instead of restoring wrong numbers.
+`unpack_tree`). Given `large_bytes`, a leaf of at least that size is an array of its own, named
+`leaf<index>` (its index in the tree's leaves): a flat view of the leaf, where a concatenation
+would copy it (the replay memory's observations are most of a training state, and such a copy a
+third of a checkpoint's peak memory).
+
+Orbax checks a checkpoint's structure but not its bytes: `checksums` of the packed arrays are
+saved beside them and compared on restore (`verify_checksums`), so a file whose bytes changed on
+disk is reported as damaged instead of restoring wrong numbers.
 """
 
 from __future__ import annotations
@@ -58,43 +63,67 @@ def _leaf_specs(like) -> list[tuple[tuple[int, ...], np.dtype]]:
     return specs
 
 
-def pack_tree(tree) -> dict[str, np.ndarray]:
+LEAF = "leaf"
+"""Prefix of the name of a leaf packed apart: leaf<index>."""
+
+
+def _apart(shape, dtype, large_bytes: int | None) -> bool:
+    """Whether `pack_tree` gives a leaf of this shape and dtype an array of its own."""
+    size = int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+    return large_bytes is not None and size >= large_bytes
+
+
+def pack_tree(tree, large_bytes: int | None = None) -> dict[str, np.ndarray]:
     """Every leaf of `tree`, flattened and concatenated in pytree order, one array per dtype
-    (named by the dtype, in order of first appearance). Bit for bit: `unpack_tree` undoes it."""
+    (named by the dtype, in order of first appearance); with `large_bytes`, each leaf of at
+    least that many bytes apart, as a flat view named leaf<index>. Bit for bit:
+    `unpack_tree` with the same `large_bytes` undoes it."""
     groups: dict[str, list[np.ndarray]] = {}
-    for leaf in _host_leaves(tree):
-        groups.setdefault(leaf.dtype.name, []).append(leaf.reshape(-1))
-    return {name: np.concatenate(parts) for name, parts in groups.items()}
+    apart: dict[str, np.ndarray] = {}
+    for index, leaf in enumerate(_host_leaves(tree)):
+        if _apart(leaf.shape, leaf.dtype, large_bytes):
+            apart[f"{LEAF}{index}"] = leaf.reshape(-1)
+        else:
+            groups.setdefault(leaf.dtype.name, []).append(leaf.reshape(-1))
+    return {name: np.concatenate(parts) for name, parts in groups.items()} | apart
 
 
-def _packed_sizes(specs) -> dict[str, tuple[int, np.dtype]]:
-    """{dtype name: (elements, dtype)} of the arrays `pack_tree` makes from leaves `specs`."""
+def _packed_sizes(specs, large_bytes: int | None = None) -> dict[str, tuple[int, np.dtype]]:
+    """{name: (elements, dtype)} of the arrays `pack_tree` makes from leaves `specs`."""
     sizes: dict[str, tuple[int, np.dtype]] = {}
-    for shape, dtype in specs:
+    apart: dict[str, tuple[int, np.dtype]] = {}
+    for index, (shape, dtype) in enumerate(specs):
+        elements = int(np.prod(shape, dtype=np.int64))
+        if _apart(shape, dtype, large_bytes):
+            apart[f"{LEAF}{index}"] = (elements, dtype)
+            continue
         count, _ = sizes.get(dtype.name, (0, dtype))
-        sizes[dtype.name] = (count + int(np.prod(shape, dtype=np.int64)), dtype)
-    return sizes
+        sizes[dtype.name] = (count + elements, dtype)
+    return sizes | apart
 
 
-def packed_like(like) -> dict[str, jax.ShapeDtypeStruct]:
+def packed_like(like, large_bytes: int | None = None) -> dict[str, jax.ShapeDtypeStruct]:
     """Shape-dtype structs of the arrays `pack_tree` makes from a tree like `like`."""
-    sizes = _packed_sizes(_leaf_specs(like))
+    sizes = _packed_sizes(_leaf_specs(like), large_bytes)
     return {name: jax.ShapeDtypeStruct((n,), dtype) for name, (n, dtype) in sizes.items()}
 
 
-def unpack_tree(packed: Mapping[str, Any], like, device=None):
-    """The tree `pack_tree` packed, with the structure, shapes and dtypes of `like` (arrays or
-    shape-dtype structs; typed PRNG keys must be arrays, whose implementation is reused), on
-    `device` (default: JAX's default device), committed to it."""
+def unpack_tree(packed: Mapping[str, Any], like, device=None, large_bytes: int | None = None):
+    """The tree `pack_tree` packed (with the same `large_bytes`), with the structure, shapes
+    and dtypes of `like` (arrays or shape-dtype structs; typed PRNG keys must be arrays, whose
+    implementation is reused), on `device` (default: JAX's default device), committed to it."""
     host = {name: np.asarray(array) for name, array in packed.items()}
     specs = _leaf_specs(like)
-    expected = {name: n for name, (n, _) in _packed_sizes(specs).items()}
+    expected = {name: n for name, (n, _) in _packed_sizes(specs, large_bytes).items()}
     if _sizes(host) != expected:
         raise ValueError(f"packed arrays of sizes {_sizes(host)}, expected {expected}")
     starts = dict.fromkeys(host, 0)
     leaves, treedef = jax.tree.flatten(like)
     out = []
-    for shape, dtype in specs:
+    for index, (shape, dtype) in enumerate(specs):
+        if _apart(shape, dtype, large_bytes):
+            out.append(host[f"{LEAF}{index}"].reshape(shape))
+            continue
         n, start = int(np.prod(shape, dtype=np.int64)), starts[dtype.name]
         starts[dtype.name] = start + n
         out.append(host[dtype.name][start : start + n].reshape(shape))
