@@ -5,7 +5,7 @@ checkpoints store a tree as a few flat arrays (`pack_tree`, undone bit for bit b
 `unpack_tree`). Given `large_bytes`, a leaf of at least that size is an array of its own, named
 `leaf<index>` (its index in the tree's leaves): a flat view of the leaf, where a concatenation
 would copy it (the replay memory's observations are most of a training state, and such a copy a
-third of a checkpoint's peak memory).
+quarter of a save's peak memory: docs/performance.md, "Checkpoint memory").
 
 Orbax checks a checkpoint's structure but not its bytes: `checksums` of the packed arrays are
 saved beside them and compared on restore (`verify_checksums`), so a file whose bytes changed on
