@@ -290,8 +290,8 @@ def modqn_env_id(env_id: str) -> str:
 def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: bool):
     """MODQN(-DV) on `setup` (its JAX port where one exists: `modqn_env_id`): the quick preset
     with the shared budget, discount and exploration schedule (1 to 0.05 over half the
-    budget); vector envs use its MLP torso."""
-    from modqn.config import Config
+    budget) and the reference's reward coupling; vector envs use its MLP torso."""
+    from modqn.config import Config, TrainConfig
 
     env_id = modqn_env_id(setup.id)
     base = Config.quick(env_id)
@@ -309,6 +309,7 @@ def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: b
         target_update_period=min(base.train.target_update_period, max(steps // 20, 10)),
         epsilon_decay_steps=steps // 2,
         epsilon_end=0.05,
+        reward_coupling=TrainConfig.reward_coupling,  # the reference's, on every environment
         discount=preset.gamma,
         decision_values=decision_values,
         best_window=min(base.train.best_window, 10) if steps < 10_000 else base.train.best_window,
