@@ -267,13 +267,18 @@ LARGE_LEAF_BYTES = 1 << 24
 its own array, without the copy that packing it with the others would make."""
 
 
-def _items(name: str, tree) -> dict[str, dict]:
-    """A tree's checkpoint items: packed_<name>, its leaves packed one array per dtype, and,
-    where it has leaves of LARGE_LEAF_BYTES or more, large_<name>, those leaves apart."""
-    packed = pack_tree(tree, LARGE_LEAF_BYTES)
+def _as_items(name: str, packed: dict) -> dict[str, dict]:
+    """`pack_tree`'s arrays (or `packed_like`'s structs) of a tree as its checkpoint items:
+    packed_<name>, the per-dtype arrays, and, where there are any, large_<name>, the leaves
+    packed apart."""
     large = {key: array for key, array in packed.items() if key.startswith(LEAF)}
     small = {key: array for key, array in packed.items() if key not in large}
     return {f"packed_{name}": small} | ({f"large_{name}": large} if large else {})
+
+
+def _items(name: str, tree) -> dict[str, dict]:
+    """A tree's checkpoint items, its leaves of LARGE_LEAF_BYTES or more apart."""
+    return _as_items(name, pack_tree(tree, LARGE_LEAF_BYTES))
 
 
 def _save_args(items: dict[str, dict], meta: dict) -> ocp.args.Composite:
@@ -331,12 +336,8 @@ class CheckpointStore:
             if unpacked[name]:
                 args[name] = ocp.args.StandardRestore(_abstract(like))
                 continue
-            abstract = packed_like(like, large_bytes[name])
-            large = {key: s for key, s in abstract.items() if key.startswith(LEAF)}
-            small = {key: s for key, s in abstract.items() if key not in large}
-            args[f"packed_{name}"] = ocp.args.StandardRestore(small)
-            if large:
-                args[f"large_{name}"] = ocp.args.StandardRestore(large)
+            for item, structs in _as_items(name, packed_like(like, large_bytes[name])).items():
+                args[item] = ocp.args.StandardRestore(structs)
         args["meta"] = ocp.args.JsonRestore()
         with stops_held():  # Orbax's event loop runs to its end
             restored = manager.restore(step, args=ocp.args.Composite(**args))
