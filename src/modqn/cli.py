@@ -111,6 +111,9 @@ class EvaluateArgs:
     or .svg), per variant, with the random policy's line given --random."""
     json: bool = False
     """Print one JSON object instead of tables."""
+    epsilon: float | None = None
+    """Probability of a random action at each step (default: the runs' eval.epsilon, 0 unless
+    set: greedy)."""
 
 
 @dataclass
@@ -277,6 +280,7 @@ def _evaluate(argv: list[str]) -> None:
         swaps=args.swap,
         random=args.random,
         plot=args.plot,
+        epsilon=args.epsilon,
     )
     if args.json:
         print(json.dumps(result, indent=2))

@@ -33,6 +33,7 @@ from modqn.constraints import (
     require,
 )
 from modqn.constraints import check_count as check_count  # re-exported: callers import it here
+from modqn.constraints import check_probability as check_probability
 from modqn.envs.cleaner.types import ChargerCount, EnvParams, check_count_range
 
 
@@ -288,6 +289,11 @@ class EvalConfig:
     every run and set."""
     max_steps: Count = 2000
     """Step limit of an evaluation episode."""
+    epsilon: Probability = 0.0
+    """Probability of a uniformly random action at each evaluation step (0: greedy, as the
+    paper). Where an action can leave the state as it is (a cart at rest against a wall), a
+    greedy policy whose Q-values differ by less than their error repeats it to the step limit;
+    DQN's own evaluations played with 0.05 (docs/results.md, "Off Cleaner")."""
 
     def __post_init__(self) -> None:
         check_fields(self, "eval")

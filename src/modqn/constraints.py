@@ -178,6 +178,11 @@ def check_count(value: int, field_name: str, minimum: int = 1) -> int:
     return check_value(Count if minimum else Index, value, field_name)
 
 
+def check_probability(value: float, field_name: str) -> float:
+    """A probability in [0, 1] given by the user."""
+    return check_value(Probability, value, field_name)
+
+
 def check_priorities(
     priorities, field_name: str = "priorities", objectives: tuple[str, ...] | None = None
 ) -> tuple[float, ...]:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from modqn.agent.networks import make_network, swap_modules
-from modqn.config import Config, ConfigError
+from modqn.config import Config, ConfigError, EnvConfig
+from modqn.envs import make as make_env
 from modqn.envs.cleaner import Cleaner
 from modqn.envs.cleaner.cleaner import CLEANER_SPEC
 from modqn.evaluation.paper_results import PAPER_PRIORITY_SETS
@@ -174,3 +175,32 @@ def test_random_baseline_plays_uniform_actions_on_the_shared_layouts():
     trace = traces[0]
     counts = np.bincount(np.asarray(trace.actions), minlength=3) / len(trace.actions)
     assert np.all(np.abs(counts - 1 / 3) < 0.1), counts
+
+
+def test_an_evaluation_epsilon_plays_random_actions_from_keys_of_its_own():
+    env = EnvConfig(id="deep-sea-treasure-jax-v0")
+    net = make_network(CONFIG.network, make_env(env).spec)
+    a, b = (jax.vmap(net.init)(jax.random.split(jax.random.key(k), 1)) for k in (0, 1))
+    play = lambda params, epsilon: evaluate(
+        [params], CONFIG.network, [(1.0, 1.0)], 4, SEED, 30, [True], env=env, epsilon=epsilon
+    )
+    # At epsilon 1 the model does not matter: both play the same random episodes.
+    np.testing.assert_array_equal(play(a, 1.0).returns, play(b, 1.0).returns)
+    assert not np.array_equal(play(a, 1.0).returns, play(a, 0.0).returns)
+    # An episode traced alone draws the same random actions as the batched evaluation.
+    halfway = play(a, 0.5)
+    for episode in range(4):
+        trace = trace_episode(
+            jax.tree.map(lambda x: x[0], a),
+            CONFIG.network,
+            (1.0, 1.0),
+            episode=episode,
+            eval_seed=SEED,
+            max_steps=30,
+            env=env,
+            epsilon=0.5,
+        )
+        np.testing.assert_allclose(trace.rewards.sum(0), halfway.returns[0, 0, 0, episode])
+        assert len(trace.actions) == halfway.lengths[0, 0, 0, episode]
+    with pytest.raises(ConfigError, match="epsilon"):
+        play(a, 1.5)

@@ -10,7 +10,13 @@ from typing import get_args
 
 import numpy as np
 
-from modqn.config import ConfigError, PrioritySets, check_count, check_priorities
+from modqn.config import (
+    ConfigError,
+    PrioritySets,
+    check_count,
+    check_priorities,
+    check_probability,
+)
 from modqn.envs import EnvSpec, is_jax_env
 from modqn.evaluation.paper_results import PAPER_OBJECTIVES, PAPER_PRIORITY_SETS
 from modqn.evaluation.rollouts import EvalResult, evaluate, evaluate_gym
@@ -73,8 +79,11 @@ def resolve_priority_sets(priorities=None, priority_sets="default", spec=None) -
     )
 
 
-def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[EvalResult]:
-    """Evaluate loaded runs, one result (R = 1) each, on the shared layouts of the first run."""
+def evaluate_loaded(
+    runs, priority_sets, episodes: int | None = None, epsilon: float | None = None
+) -> list[EvalResult]:
+    """Evaluate loaded runs, one result (R = 1) each, on the shared layouts of the first run,
+    with its eval.epsilon unless `epsilon` is given."""
     if not runs:
         raise ConfigError("runs: give at least one run folder")
     first = runs[0].config.eval
@@ -84,6 +93,11 @@ def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[Ev
             raise ConfigError(
                 f"{run.path}: its eval seed/max_steps differ from {runs[0].path}: the runs "
                 "would not play the same layouts"
+            )
+        if epsilon is None and run.config.eval.epsilon != first.epsilon:
+            raise ConfigError(
+                f"{run.path}: its eval.epsilon {run.config.eval.epsilon} differs from "
+                f"{runs[0].path}'s {first.epsilon}: give one (--epsilon)"
             )
         same_spec = getattr(run, "spec", None) == getattr(runs[0], "spec", None)
         if run.config.env != runs[0].config.env or not same_spec:
@@ -103,10 +117,11 @@ def evaluate_loaded(runs, priority_sets, episodes: int | None = None) -> list[Ev
             [run.config.train.decision_values],
             run.config.train.mu_scale,
         )
+        chance = first.epsilon if epsilon is None else epsilon
         if is_jax_env(run.config.env.id):
-            results.append(evaluate(*args, run.config.env))
+            results.append(evaluate(*args, run.config.env, epsilon=chance))
         else:
-            results.append(evaluate_gym(*args, run.spec))
+            results.append(evaluate_gym(*args, run.spec, epsilon=chance))
     return results
 
 
@@ -292,8 +307,12 @@ def evaluate_runs(
     swaps: dict[str, Path | str] | None = None,
     random: bool = False,
     plot: Path | str | None = None,
+    epsilon: float | None = None,
 ) -> dict:
     """Evaluate run folders; prints tables per variant (unless `json`) and returns them all.
+
+    The models act greedily, or at random with probability `epsilon` (default: the runs'
+    eval.epsilon); the random policy is the same at any epsilon.
 
     `swaps` maps an objective (by short name) to another run folder whose module for that
     objective replaces every evaluated run's own (modules are independent networks). With
@@ -301,8 +320,8 @@ def evaluate_runs(
     are counted against it. With `plot`, an image file, each variant's returns under each
     priority set are drawn there (`modqn.evaluation.plots.priority_sets_figure`).
 
-    The dict: {"episodes", "eval_seed", "max_steps", "which", "swaps": {objective: folder},
-    "runs": [{path, variant, seeds}],
+    The dict: {"episodes", "eval_seed", "max_steps", "epsilon", "which",
+    "swaps": {objective: folder}, "runs": [{path, variant, seeds}],
     "variants": {variant: [rows]}, "per_model": {variant: [M, P, O] mean returns}} with rows as
     in `summarise` (spread = std over the runs' seeds of that variant), and with `random`
     "random_policy": {objective: mean, ..., total}; "objectives": the env's short names.
@@ -311,6 +330,8 @@ def evaluate_runs(
 
     if episodes is not None:
         check_count(episodes, "episodes")
+    if epsilon is not None:
+        check_probability(epsilon, "epsilon")
     if plot is not None and Path(plot).suffix.lower() not in PLOT_SUFFIXES:
         raise ConfigError(f"plot: {plot} is not a {', '.join(PLOT_SUFFIXES)} file name")
     if plot is not None:
@@ -335,7 +356,7 @@ def evaluate_runs(
     objectives = spec.objectives
     if swaps:
         runs = [with_swapped_modules(run, swaps, which) for run in runs]
-    results = evaluate_loaded(runs, sets, episodes)
+    results = evaluate_loaded(runs, sets, episodes, epsilon)
     by_variant: dict[str, list[np.ndarray]] = {}
     for run, result in zip(runs, results, strict=True):
         by_variant.setdefault(run.variant, []).append(result.returns[0])
@@ -344,6 +365,7 @@ def evaluate_runs(
         "episodes": int(results[0].returns.shape[3]),
         "eval_seed": runs[0].config.eval.seed,
         "max_steps": runs[0].config.eval.max_steps,
+        "epsilon": runs[0].config.eval.epsilon if epsilon is None else epsilon,
         "which": which,
         "swaps": {objective: str(folder) for objective, folder in (swaps or {}).items()},
         "runs": [{"path": str(r.path), "variant": r.variant, "seeds": list(r.seeds)} for r in runs],
@@ -371,7 +393,8 @@ def evaluate_runs(
             models = len(variants[variant])
             print_summary(
                 f"{VARIANTS[variant]}: mean per-episode return ± std over {models} "
-                f"model{'s' if models != 1 else ''}, {out['episodes']} episodes each",
+                f"model{'s' if models != 1 else ''}, {out['episodes']} episodes each"
+                + (f", epsilon {out['epsilon']}" if out["epsilon"] else ""),
                 rows,
                 objectives,
             )

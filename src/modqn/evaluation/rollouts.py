@@ -1,5 +1,9 @@
 """Greedy evaluation of trained models under user priorities (section "Experiments").
 
+An evaluation `epsilon` above 0 replaces each step's action by a uniformly random one with
+that probability (`EvalConfig.epsilon`); its draws come from keys of their own, so that
+epsilon 0 plays exactly the greedy episodes.
+
 Every model plays the same fixed sequence of layouts: episode i draws its reset key and the
 keys of its steps (dirt respawn, tie-breaking mu) from `fold_in(eval_key, i)`, whatever the
 run, seed or priority set. One jitted program per model runs all seeds, priority sets and
@@ -19,7 +23,14 @@ from jax import lax
 
 from modqn.agent.networks import make_network
 from modqn.agent.scalarization import decision_values_used, q_sigma, tie_breaker
-from modqn.config import ConfigError, EnvConfig, NetworkConfig, check_count, check_priorities
+from modqn.config import (
+    ConfigError,
+    EnvConfig,
+    NetworkConfig,
+    check_count,
+    check_priorities,
+    check_probability,
+)
 from modqn.envs import BoundEnv, EnvSpec
 from modqn.envs import make as make_env
 from modqn.tree import committed, where_leading
@@ -91,8 +102,9 @@ def resolve_env(env: BoundEnv | EnvConfig | None) -> BoundEnv:
     return bound_env(env or EnvConfig())
 
 
-def greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objectives):
-    """Greedy a = argmax q_sigma, q_sigma = mu + sum_i d_i p_i scale(q_i) (Eq. for q_sigma).
+def greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objectives, epsilon=0.0):
+    """Greedy a = argmax q_sigma, q_sigma = mu + sum_i d_i p_i scale(q_i) (Eq. for q_sigma),
+    replaced with probability `epsilon` by a uniformly random action.
 
     obs [B, *observation_shape], priorities [B, O], keys [B]; `objectives` (static) are the
     modules that run. Returns actions [B] and scaled decision values [B, O] (0 where a module
@@ -109,7 +121,19 @@ def greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objecti
     p = priorities[:, jnp.array(objectives)]
     actions = jnp.argmax(jax.vmap(q_sigma)(q, d, p, mu), axis=-1)
     d_full = jnp.zeros((batch, net.num_objectives)).at[:, jnp.array(objectives)].set(d)
-    return actions, d_full
+    return _explore(actions, keys, epsilon, net.num_actions), d_full
+
+
+def _explore(actions, keys, epsilon, num_actions):
+    """Each action replaced with probability `epsilon` by a uniform one, drawn from keys
+    folded apart from the tie-breaker's."""
+
+    def one(action, key):
+        coin, pick = jax.random.split(jax.random.fold_in(key, 1))
+        random = jax.random.randint(pick, (), 0, num_actions, actions.dtype)
+        return jnp.where(jax.random.uniform(coin) < epsilon, random, action)
+
+    return jax.vmap(one)(actions, keys)
 
 
 def _play_batch(
@@ -124,6 +148,7 @@ def _play_batch(
     mu_scale,
     max_steps,
     objectives,
+    epsilon,
 ):
     """Play B episodes with one model's params; priorities [B, O]. Returns returns, lengths."""
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(reset_keys, env_params)
@@ -143,7 +168,7 @@ def _play_batch(
     def body(c: _Carry):
         keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, c.t)))(step_roots)
         actions, _ = greedy_actions(
-            net, params, c.obs, priorities, keys[:, 0], use_dv, mu_scale, objectives
+            net, params, c.obs, priorities, keys[:, 0], use_dv, mu_scale, objectives, epsilon
         )
         obs, state, reward, terminated, truncated, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             keys[:, 1], c.state, actions, env_params
@@ -176,6 +201,7 @@ def _evaluate_model(
     mu_scale,
     max_steps,
     objectives,
+    epsilon,
 ):
     """params with a leading [S] axis; every seed x priority set x episode in one batch."""
     num_sets, episodes = priority_sets.shape[0], reset_keys.shape[0]
@@ -196,6 +222,7 @@ def _evaluate_model(
             mu_scale,
             max_steps,
             objectives,
+            epsilon,
         )
 
     returns, lengths = jax.vmap(one_seed)(params)
@@ -235,9 +262,11 @@ def evaluate(
     use_decision_values: Sequence[bool],
     mu_scale: float = 0.01,
     env: BoundEnv | EnvConfig | None = None,
+    epsilon: float = 0.0,
 ) -> EvalResult:
-    """Greedy play of R models (each params tree with a leading [S] seed axis) on shared
-    episodes of the JAX environment `env` (a bound env or an `EnvConfig`; default Cleaner).
+    """Greedy play (an action at random with probability `epsilon`) of R models (each params
+    tree with a leading [S] seed axis) on shared episodes of the JAX environment `env` (a bound
+    env or an `EnvConfig`; default Cleaner).
 
     One priority set runs statically: its zero-weight modules' networks do not run. Several
     sets are vmapped: a zero weight then contributes exactly 0 to q_sigma. The params are
@@ -269,6 +298,7 @@ def evaluate(
             jnp.float32(mu_scale),
             max_steps,
             objectives,
+            jnp.float32(check_probability(epsilon, "epsilon")),
         )
         returns.append(np.asarray(r))
         lengths.append(np.asarray(n))
@@ -276,8 +306,8 @@ def evaluate(
 
 
 @functools.partial(jax.jit, static_argnames=("net", "objectives"))
-def _greedy_jit(net, params, obs, priorities, keys, use_dv, mu_scale, objectives):
-    return greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objectives)
+def _greedy_jit(net, params, obs, priorities, keys, use_dv, mu_scale, objectives, epsilon):
+    return greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objectives, epsilon)
 
 
 def evaluate_gym(
@@ -290,6 +320,7 @@ def evaluate_gym(
     use_decision_values: Sequence[bool],
     mu_scale: float,
     spec: EnvSpec,
+    epsilon: float = 0.0,
 ) -> EvalResult:
     """`evaluate`, with the same arguments, for the Gymnasium environment `spec.id` (in place of
     `evaluate`'s JAX env), stepped on the host: episode i of
@@ -301,6 +332,7 @@ def evaluate_gym(
     sets = check_priority_sets(priority_sets, spec.objectives)
     check_count(episodes, "episodes")
     limit = check_count(max_steps, "max_steps") if max_steps else spec.max_episode_steps
+    epsilon = jnp.float32(check_probability(epsilon, "epsilon"))
     net = make_network(network_config, spec)
     _, step_roots = episode_keys(eval_seed, episodes)
     batch = len(sets) * episodes
@@ -332,6 +364,7 @@ def evaluate_gym(
                         jnp.asarray(bool(use_dv)),
                         jnp.float32(mu_scale),
                         tuple(range(spec.num_objectives)),
+                        epsilon,
                     )
                     for b in np.flatnonzero(live):
                         o, r, term, trunc, _ = envs.envs[b].step(int(actions[b]) + envs._start)
@@ -392,6 +425,7 @@ def _trace_episode(
     mu_scale,
     max_steps,
     objectives,
+    epsilon,
 ):
     obs, state = env.reset(reset_key, env_params)
 
@@ -399,7 +433,15 @@ def _trace_episode(
         state, obs, done = carry
         keys = jax.random.split(jax.random.fold_in(step_root, t))
         actions, d = greedy_actions(
-            net, params, obs[None], priorities[None], keys[:1], use_dv, mu_scale, objectives
+            net,
+            params,
+            obs[None],
+            priorities[None],
+            keys[:1],
+            use_dv,
+            mu_scale,
+            objectives,
+            epsilon,
         )
         next_obs, next_state, reward, terminated, truncated, _ = env.step(
             keys[1], state, actions[0], env_params
@@ -425,6 +467,7 @@ def trace_episode(
     use_decision_values: bool = True,
     mu_scale: float = 0.01,
     env: BoundEnv | EnvConfig | None = None,
+    epsilon: float = 0.0,
 ) -> Trace:
     """Step-by-step record of evaluation episode `episode` of one model (params without [S])."""
     env, env_params, spec = resolve_env(env)
@@ -442,6 +485,7 @@ def trace_episode(
         jnp.float32(mu_scale),
         max_steps,
         active_objectives(p),
+        jnp.float32(check_probability(epsilon, "epsilon")),
     )
     steps = int(np.sum(~np.asarray(done)))
     states = jax.tree.map(lambda x: np.asarray(x)[:steps], states)

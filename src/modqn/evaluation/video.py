@@ -35,6 +35,7 @@ def run_trace(
         use_decision_values=config.train.decision_values,
         mu_scale=config.train.mu_scale,
         env=config.env,
+        epsilon=config.eval.epsilon,
     )
 
 
