@@ -193,7 +193,7 @@ def test_resume_continues_with_the_runs_own_settings(tmp_path, capsys):
     assert info["steps_done"] == 400 and info["status"] == "complete" and info["seeds"] == [0, 1]
 
 
-def test_the_default_preset_gives_cleaner_its_own_settings_alone(monkeypatch, tmp_path, capsys):
+def test_the_default_preset_gives_each_environment_its_own_settings(monkeypatch, tmp_path, capsys):
     import modqn.host.runner as runner
 
     trained = []
@@ -206,15 +206,15 @@ def test_the_default_preset_gives_cleaner_its_own_settings_alone(monkeypatch, tm
     for env in ([], ["--env", "corridor-v0"], ["--env.id=deep-sea-treasure-jax-v0"]):
         assert main(["train", *env, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
     settings = [
-        (c.env.id, c.env.energy_start_spread, c.train.reward_coupling, c.train.epsilon_end)
+        (c.env.id, c.env.energy_start_spread, c.train.reward_coupling, c.train.discount)
         for c in trained
     ]
     assert settings == [
-        ("cleaner-v0", 0.9, 0.3, 0.3),
-        ("corridor-v0", 0.0, 0.1, 0.1),
-        ("deep-sea-treasure-jax-v0", 0.0, 0.1, 0.1),
+        ("cleaner-v0", 0.9, 0.3, 0.99),
+        ("corridor-v0", 0.0, 0.1, 0.99),
+        ("deep-sea-treasure-jax-v0", 0.0, 0.1, 0.95),
     ]
-    assert {c.train.replay_size for c in trained} == {100_000}
+    assert {(c.train.replay_size, c.train.epsilon_end) for c in trained} == {(100_000, 0.3)}
     capsys.readouterr()
     argv = ["train", "--env", "corridor-v0", "--env.energy-start-spread", "0.5"]
     with pytest.raises(SystemExit) as exit_info:  # asked for: refused by the parser, by name

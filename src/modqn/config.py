@@ -299,6 +299,10 @@ class EvalConfig:
         check_fields(self, "eval")
 
 
+QUICK_DISCOUNTS = {"deep-sea-treasure-v0": 0.95, "deep-sea-treasure-jax-v0": 0.95}
+"""The quick preset's discount where it is not the paper's 0.99 (`Config.quick`)."""
+
+
 @dataclass(frozen=True)
 class Config:
     """One training run: environment, networks, learning and evaluation settings."""
@@ -351,8 +355,13 @@ class Config:
         - the reward coupling is 0.3: at gamma 0.99 a full battery's whole stake in rg is
           0.0075, so the recharging module's choices at high energy come from the coupled
           rewards, and at the reference's 0.1 they are too small to be learned in this budget;
+        on every environment:
         - exploration ends at epsilon 0.3, so that each module's own choice leads the
-          combined one in more of the steps it learns from.
+          combined one in more of the steps it learns from;
+        on deep-sea-treasure (`QUICK_DISCOUNTS`):
+        - the discount is 0.95: at 0.99 the Q-values of a single-objective DQN grow past twice
+          the best return and its greedy policy stops at the map's edge (docs/results.md,
+          "Off Cleaner").
         Evaluated over the paper's 100 episodes per model and priority set: over 20, the
         layouts' noise alone moved the random policy's recharging return by 7 points."""
         cleaner = env_id == "cleaner-v0"
@@ -365,8 +374,9 @@ class Config:
                 learning_rate=2.5e-4,
                 learning_starts=5_000,
                 epsilon_decay_steps=40_000,
-                epsilon_end=0.3 if cleaner else TrainConfig.epsilon_end,
+                epsilon_end=0.3,
                 reward_coupling=0.3 if cleaner else TrainConfig.reward_coupling,
+                discount=QUICK_DISCOUNTS.get(env_id, TrainConfig.discount),
                 target_update_period=1_000,
                 chunk_steps=5_000,
             ),
