@@ -203,7 +203,8 @@ def test_the_default_preset_gives_each_environment_its_own_settings(monkeypatch,
         raise ConfigError("recorded")  # nothing trains
 
     monkeypatch.setattr(runner, "train_run", recorded)
-    for env in ([], ["--env", "corridor-v0"], ["--env.id=deep-sea-treasure-jax-v0"]):
+    envs = ([], ["--env", "corridor-v0"], ["--env.id=deep-sea-treasure-jax-v0"])
+    for env in (*envs, ["--env.id", "minecart-jax-v0"]):
         assert main(["train", *env, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
     settings = [
         (c.env.id, c.env.energy_start_spread, c.train.reward_coupling, c.train.discount)
@@ -213,13 +214,18 @@ def test_the_default_preset_gives_each_environment_its_own_settings(monkeypatch,
         ("cleaner-v0", 0.9, 0.3, 0.99),
         ("corridor-v0", 0.0, 0.1, 0.99),
         ("deep-sea-treasure-jax-v0", 0.0, 0.1, 0.95),
+        ("minecart-jax-v0", 0.0, 0.1, 0.99),
     ]
-    assert {(c.train.replay_size, c.train.epsilon_end) for c in trained} == {(100_000, 0.3)}
+    budgets = [
+        (c.train.total_steps, c.train.replay_size, c.train.epsilon_end, c.eval.epsilon)
+        for c in trained
+    ]
+    assert budgets == [(100_000, 100_000, 0.3, 0.0)] * 3 + [(1_000_000, 1_000_000, 0.3, 0.05)]
     capsys.readouterr()
     argv = ["train", "--env", "corridor-v0", "--env.energy-start-spread", "0.5"]
     with pytest.raises(SystemExit) as exit_info:  # asked for: refused by the parser, by name
         main([*argv, "--out", str(tmp_path / "run")])
-    assert exit_info.value.code == 2 and len(trained) == 3
+    assert exit_info.value.code == 2 and len(trained) == 4
     err = " ".join(capsys.readouterr().err.replace("│", " ").split())
     assert "env.energy_start_spread: a Cleaner option, which corridor-v0 does not take" in err
 

@@ -237,7 +237,7 @@ def _train(argv: list[str]) -> None:
             log=logged_backends(known.resume),
         )
     else:
-        # A preset for the environment: its Cleaner options apply to Cleaner alone.
+        # The preset made for the environment (`Config.quick` sets some values per environment).
         default = TrainArgs(config=Config.preset_named(known.preset or "quick", known.env_id))
     args = tyro.cli(TrainArgs, args=argv, default=default, prog="modqn train")
     config = args.config.replace(

@@ -299,8 +299,23 @@ class EvalConfig:
         check_fields(self, "eval")
 
 
-QUICK_DISCOUNTS = {"deep-sea-treasure-v0": 0.95, "deep-sea-treasure-jax-v0": 0.95}
-"""The quick preset's discount where it is not the paper's 0.99 (`Config.quick`)."""
+_DEEP_SEA_TREASURE = {"discount": 0.95}
+_MINECART = {
+    "total_steps": 1_000_000,
+    "replay_size": 1_000_000,
+    "chunk_steps": 50_000,
+    "learning_starts": 10_000,
+    "epsilon_decay_steps": 100_000,
+}
+QUICK_TRAIN = {
+    "deep-sea-treasure-v0": _DEEP_SEA_TREASURE,
+    "deep-sea-treasure-jax-v0": _DEEP_SEA_TREASURE,
+    "minecart-v0": _MINECART,
+    "minecart-jax-v0": _MINECART,
+}
+"""The quick preset's training values made for an environment (`Config.quick`)."""
+QUICK_EVAL = {"minecart-v0": {"epsilon": 0.05}, "minecart-jax-v0": {"epsilon": 0.05}}
+"""The quick preset's evaluation values made for an environment (`Config.quick`)."""
 
 
 @dataclass(frozen=True)
@@ -358,29 +373,35 @@ class Config:
         on every environment:
         - exploration ends at epsilon 0.3, so that each module's own choice leads the
           combined one in more of the steps it learns from;
-        on deep-sea-treasure (`QUICK_DISCOUNTS`):
-        - the discount is 0.95: at 0.99 the Q-values of a single-objective DQN grow past twice
-          the best return and its greedy policy stops at the map's edge (docs/results.md,
-          "Off Cleaner").
+        and made for an environment (`QUICK_TRAIN`; docs/results.md, "Off Cleaner"):
+        - on deep-sea-treasure the discount is 0.95: at 0.99 the Q-values of a
+          single-objective DQN grow past twice the best return and its greedy policy stops
+          at the map's edge;
+        - on minecart, 1,000,000 steps and a replay memory that holds them all: the combined
+          policy stops leaving home once exploration decays, so the ore modules learn from
+          the trips of the first, exploring, steps, which a memory of 100,000 forgets;
+        - on minecart, evaluation epsilon 0.05 (`QUICK_EVAL`): a cart at rest against a wall
+          stays there under an action whose Q-value is within (1 - gamma) V of the best,
+          and a greedy policy repeats that action to the step limit.
         Evaluated over the paper's 100 episodes per model and priority set: over 20, the
         layouts' noise alone moved the random policy's recharging return by 7 points."""
         cleaner = env_id == "cleaner-v0"
+        train = TrainConfig(
+            total_steps=100_000,
+            replay_size=100_000,
+            learning_rate=2.5e-4,
+            learning_starts=5_000,
+            epsilon_decay_steps=40_000,
+            epsilon_end=0.3,
+            reward_coupling=0.3 if cleaner else TrainConfig.reward_coupling,
+            target_update_period=1_000,
+            chunk_steps=5_000,
+        )
         return Config(
             env=EnvConfig(id=env_id, energy_start_spread=0.9 if cleaner else 0.0),
             network=NetworkConfig(padding="VALID", border=1),
-            train=TrainConfig(
-                total_steps=100_000,
-                replay_size=100_000,
-                learning_rate=2.5e-4,
-                learning_starts=5_000,
-                epsilon_decay_steps=40_000,
-                epsilon_end=0.3,
-                reward_coupling=0.3 if cleaner else TrainConfig.reward_coupling,
-                discount=QUICK_DISCOUNTS.get(env_id, TrainConfig.discount),
-                target_update_period=1_000,
-                chunk_steps=5_000,
-            ),
-            eval=EvalConfig(episodes=100, max_steps=1000),
+            train=dataclasses.replace(train, **QUICK_TRAIN.get(env_id, {})),
+            eval=EvalConfig(episodes=100, max_steps=1000, **QUICK_EVAL.get(env_id, {})),
             preset="quick",
         )
 
@@ -406,8 +427,8 @@ class Config:
 
     @staticmethod
     def preset_named(name: str, env_id: str | None = None) -> Config:
-        """The preset `name` for the environment `env_id` (default: Cleaner): a preset's
-        Cleaner options apply to Cleaner alone."""
+        """The preset `name` made for the environment `env_id` (default: Cleaner): a preset
+        may set some values per environment (`Config.quick`)."""
         require(name in PRESETS, "preset", f"unknown {name!r}, choose one of {', '.join(PRESETS)}")
         return getattr(Config, name)(env_id or "cleaner-v0")
 
