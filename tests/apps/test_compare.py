@@ -68,6 +68,11 @@ def test_modqn_trains_on_the_jax_port_where_one_exists_and_the_baselines_do_not(
     cleaner = compare.PRESETS["cleaner-small"]
     own = compare.modqn_config(cleaner.envs[0], cleaner, 5_000, decision_values=True)
     assert (own.env.id, own.train.chunk_steps) == ("cleaner-v0", 100)
+    # Minecart's quick preset evaluates with epsilon 0.05; the comparison plays every side
+    # greedily, at its own discount.
+    mine = next((p, e) for p in compare.PRESETS.values() for e in p.envs if e.id == "minecart-v0")
+    cart = compare.modqn_config(mine[1], mine[0], 5_000, decision_values=True)
+    assert (cart.eval.epsilon, cart.train.discount) == (0.0, mine[0].gamma)
     assert compare.make_env(setup).unwrapped.spec.id == "deep-sea-treasure-v0"
 
 

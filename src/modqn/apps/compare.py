@@ -314,9 +314,10 @@ def modqn_config(setup: EnvSetup, preset: Preset, steps: int, decision_values: b
         decision_values=decision_values,
         best_window=min(base.train.best_window, 10) if steps < 10_000 else base.train.best_window,
     )
-    # The baselines train on the environment as it is: full starts for every side.
+    # The baselines train on the environment as it is: full starts for every side; and every
+    # side is evaluated greedily (`evaluate_policy`), as the run's own evaluation then is too.
     env = dataclasses.replace(base.env, id=env_id, energy_start_spread=0.0)
-    return base.replace(env=env, train=train)
+    return base.replace(env=env, train=train, eval=dataclasses.replace(base.eval, epsilon=0.0))
 
 
 def baseline_kwargs(name: str, setup: EnvSetup, preset: Preset, steps: int, seed: int) -> dict:
