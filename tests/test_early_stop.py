@@ -70,8 +70,10 @@ def test_the_step_kept_is_the_newest_complete_checkpoint(tmp_path):
 # The child processes: `python -m modqn train` on the smoke preset, signalled at moments of its
 # start-up, counted from when the command's handlers are installed ("armed", read from
 # /proc/PID/status; JAX has not begun to import) or from when its run.json appears (the work
-# has begun: the training program compiles next).
-MOMENTS_S = (0.0, 0.2, 0.5, 1.0, 2.0, 3.5)
+# has begun: the training program compiles next). The moments lie within the start-up: on one
+# free core the whole smoke run can end 3.5 s after the arming, and a later signal finds it
+# complete.
+MOMENTS_S = (0.0, 0.2, 0.5, 1.0, 2.0)
 WAIT_S = 120.0
 """How long a loaded machine may take to reach a moment's starting point."""
 
