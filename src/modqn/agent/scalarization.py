@@ -97,7 +97,18 @@ def select_action(
         return jnp.argmax(q_sigma(q, d, priorities, mu)).astype(jnp.int32)
     if exploration == "epsilon_greedy":
         greedy = jnp.argmax(q_sigma(q, d, priorities, mu)).astype(jnp.int32)
-        random_action = jax.random.randint(key_random, (), 0, num_actions, dtype=jnp.int32)
-        explore = jax.random.uniform(key_explore) < epsilon
-        return jnp.where(explore, random_action, greedy)
+        return epsilon_greedy(key_explore, key_random, greedy, epsilon, num_actions)
     raise ValueError(f"exploration: unknown {exploration!r}")
+
+
+def epsilon_greedy(
+    key_explore: jax.Array,
+    key_random: jax.Array,
+    greedy: jax.Array,
+    epsilon: jax.Array | float,
+    num_actions: int,
+) -> jax.Array:
+    """`greedy` (an int32 action), replaced with probability epsilon (drawn by `key_explore`)
+    by a uniformly random action (drawn by `key_random`)."""
+    random_action = jax.random.randint(key_random, (), 0, num_actions, dtype=jnp.int32)
+    return jnp.where(jax.random.uniform(key_explore) < epsilon, random_action, greedy)

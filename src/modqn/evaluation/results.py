@@ -105,6 +105,7 @@ def evaluate_loaded(
                 f"{run.path}: its environment ({run.config.env}) differs from {runs[0].path}'s "
                 f"({runs[0].config.env}): the runs would not play the same episodes"
             )
+    chance = first.epsilon if epsilon is None else epsilon
     results = []
     for run in runs:
         args = (
@@ -117,7 +118,6 @@ def evaluate_loaded(
             [run.config.train.decision_values],
             run.config.train.mu_scale,
         )
-        chance = first.epsilon if epsilon is None else epsilon
         if is_jax_env(run.config.env.id):
             results.append(evaluate(*args, run.config.env, epsilon=chance))
         else:

@@ -22,7 +22,12 @@ import numpy as np
 from jax import lax
 
 from modqn.agent.networks import make_network
-from modqn.agent.scalarization import decision_values_used, q_sigma, tie_breaker
+from modqn.agent.scalarization import (
+    decision_values_used,
+    epsilon_greedy,
+    q_sigma,
+    tie_breaker,
+)
 from modqn.config import (
     ConfigError,
     EnvConfig,
@@ -125,13 +130,11 @@ def greedy_actions(net, params, obs, priorities, keys, use_dv, mu_scale, objecti
 
 
 def _explore(actions, keys, epsilon, num_actions):
-    """Each action replaced with probability `epsilon` by a uniform one, drawn from keys
-    folded apart from the tie-breaker's."""
+    """Each action `epsilon_greedy`, from keys folded apart from the tie-breaker's."""
 
     def one(action, key):
         coin, pick = jax.random.split(jax.random.fold_in(key, 1))
-        random = jax.random.randint(pick, (), 0, num_actions, actions.dtype)
-        return jnp.where(jax.random.uniform(coin) < epsilon, random, action)
+        return epsilon_greedy(coin, pick, action, epsilon, num_actions)
 
     return jax.vmap(one)(actions, keys)
 
